@@ -1,0 +1,10 @@
+"""MJX Fetch environments (and the tiny PointReach) behind one registry.
+
+``envs.make(name, **overrides)`` builds ``FetchReach``, ``FetchPush``,
+``FetchSlide``, ``FetchPickAndPlace`` or ``PointReach``.
+"""
+
+from envs import point  # noqa: F401  (registers PointReach)
+from envs.base import OBS_KEYS, ConfigError, GoalEnv, State, Token, make, register
+
+__all__ = ["OBS_KEYS", "ConfigError", "GoalEnv", "State", "Token", "make", "register"]

@@ -1,0 +1,1 @@
+"""phes_jax: goal-conditioned DDPG + HER / PHES on MJX Fetch tasks, fused in one jitted scan."""
