@@ -4,7 +4,7 @@
 ``FetchSlide``, ``FetchPickAndPlace`` or ``PointReach``.
 """
 
-from envs import point  # noqa: F401  (registers PointReach)
+from envs import fetch, point  # noqa: F401  (register the tasks)
 from envs.base import OBS_KEYS, ConfigError, GoalEnv, State, Token, make, register
 
 __all__ = ["OBS_KEYS", "ConfigError", "GoalEnv", "State", "Token", "make", "register"]

@@ -1,0 +1,29 @@
+<!-- FetchReach (gymnasium-robotics 1.4.2 assets/fetch/reach.xml), primitive collisions. -->
+<mujoco model="FetchReach">
+  <compiler angle="radian" coordinate="local"/>
+  <option timestep="0.002">
+    <flag warmstart="enable"/>
+  </option>
+  <include file="shared.xml"/>
+  <worldbody>
+    <geom name="floor0" pos="0.8 0.75 0" size="0.85 0.70 1" type="plane" condim="3" material="floor_mat"/>
+    <body name="floor0" pos="0.8 0.75 0">
+      <site name="target0" pos="0 0 0.5" size="0.02 0.02 0.02" rgba="1 0 0 1" type="sphere"/>
+    </body>
+    <body mocap="true" name="robot0:mocap" pos="0 0 0"/>
+    <body name="robot0:base_mount" pos="0.4049 0.48 0">
+      <include file="robot.xml"/>
+    </body>
+    <body pos="1.3 0.75 0.2" name="table0">
+      <geom name="table0" size="0.25 0.35 0.2" type="box" mass="2000" material="table_mat"/>
+    </body>
+    <light directional="true" ambient="0.2 0.2 0.2" diffuse="0.8 0.8 0.8" specular="0.3 0.3 0.3" castshadow="false" pos="0 0 4" dir="0 0 -1" name="light0"/>
+  </worldbody>
+  <!-- Explicit pairs carry the parameters MuJoCo would mix for the original's dynamic
+       contacts: condim and friction the max of the two geoms, margin the max, solref and
+       solimp the mean (solmix 1). Object-table and object-floor use the defaults. -->
+  <contact>
+    <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
+    <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
+  </contact>
+</mujoco>

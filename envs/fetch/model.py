@@ -1,0 +1,190 @@
+"""Builds the MuJoCo model of a Fetch task and runs the original's arm setup, in numpy.
+
+Everything here happens once, at env construction, on the CPU with plain
+MuJoCo: load the task MJCF (``assets/``), put the Slide puck mesh in place,
+apply the physics options of the config, look up every id, and replay the
+original's ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get
+the initial state that every reset starts from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ASSETS = Path(__file__).parent / "assets"
+
+# The original's initial qpos of the object joint, per task file (its ``initial_qpos``).
+OBJECT_QPOS0 = {
+    "push.xml": (1.25, 0.53, 0.4, 1.0, 0.0, 0.0, 0.0),
+    "pick_and_place.xml": (1.25, 0.53, 0.4, 1.0, 0.0, 0.0, 0.0),
+    "slide.xml": (1.7, 1.1, 0.41, 1.0, 0.0, 0.0, 0.0),
+}
+GRIPPER_SETUP_OFFSET = np.array([-0.498, 0.005, -0.431])
+GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
+SETUP_STEPS = 10
+CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+
+def puck_vertices(radius: float, half_height: float, sides: int) -> np.ndarray:
+    """Vertices of the regular ``sides``-gon prism inscribed in the puck cylinder.
+
+    The mass comes from the geom's ``mass`` attribute, so the puck weighs what
+    the original's does; its inertia is the prism's.
+    """
+    ang = 2 * np.pi * np.arange(sides) / sides
+    ring = np.stack([radius * np.cos(ang), radius * np.sin(ang)], axis=1)
+    top = np.concatenate([ring, np.full((sides, 1), half_height)], axis=1)
+    bottom = np.concatenate([ring, np.full((sides, 1), -half_height)], axis=1)
+    return np.concatenate([top, bottom]).astype(np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """Physics options; the defaults are the original's."""
+
+    n_substeps: int = 20
+    timestep: float = 0.002
+    iterations: int = 100
+    ls_iterations: int = 50
+    cone: str = "pyramidal"
+    floor_contact: bool = True
+    puck_sides: int = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class FetchModel:
+    """A compiled task model, its ids and the initial state after the arm setup.
+
+    Attributes:
+      mj_model: the compiled ``mujoco.MjModel``.
+      grip_site, object_site: site ids (``object_site`` is -1 without object).
+      gripper_body: body id of ``robot0:gripper_link`` (the mocap weld target).
+      object_qpos_adr, object_qvel_adr: addresses of the free joint (-1 without object).
+      finger_qpos_adr, finger_qvel_adr: ``[r, l]`` finger joint addresses.
+      finger_act: actuator ids driving the ``[r, l]`` fingers (empty when none).
+      grip_dof_mask, object_dof_mask: ``[nv]`` 0/1 masks of the dofs that move each site.
+      qpos0, qvel0: the state after the original's setup (the reset state).
+      initial_grip: grip site position after setup (goal sampling centre).
+      height_offset: object site height after setup (0 without object).
+      setup_data: ``mujoco.MjData`` at the reset state (forward computed).
+    """
+
+    mj_model: mujoco.MjModel
+    grip_site: int
+    object_site: int
+    gripper_body: int
+    object_qpos_adr: int
+    object_qvel_adr: int
+    finger_qpos_adr: np.ndarray
+    finger_qvel_adr: np.ndarray
+    finger_act: np.ndarray
+    grip_dof_mask: np.ndarray
+    object_dof_mask: np.ndarray
+    qpos0: np.ndarray
+    qvel0: np.ndarray
+    initial_grip: np.ndarray
+    height_offset: float
+    setup_data: mujoco.MjData
+
+
+def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
+    spec = mujoco.MjSpec.from_file(str(ASSETS / xml))
+    if xml == "slide.xml":
+        geom = spec.geom("object0")
+        radius, half_height = geom.size[0], geom.size[1]
+        mesh = spec.add_mesh()
+        mesh.name = "puck"
+        mesh.uservert = puck_vertices(radius, half_height, physics.puck_sides).ravel()
+        geom.type = mujoco.mjtGeom.mjGEOM_MESH
+        geom.meshname = "puck"
+    if not physics.floor_contact:
+        for pair in list(spec.pairs):
+            if "floor0" in (pair.geomname1, pair.geomname2):
+                spec.delete(pair)
+    model = spec.compile()
+    model.opt.timestep = physics.timestep
+    model.opt.iterations = physics.iterations
+    model.opt.ls_iterations = physics.ls_iterations
+    model.opt.cone = CONES[physics.cone]
+    return model
+
+
+def _dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """1 for each dof whose joint lies on the path from ``body`` to the world."""
+    mask = np.zeros(model.nv)
+    for dof in range(model.nv):
+        b = body
+        while b > 0:
+            if model.dof_bodyid[dof] == b:
+                mask[dof] = 1.0
+                break
+            b = model.body_parentid[b]
+    return mask
+
+
+def _id(model, kind, name) -> int:
+    return mujoco.mj_name2id(model, kind, name)
+
+
+def build(xml: str, physics: Physics, gripper_extra_height: float) -> FetchModel:
+    """Compiles ``assets/xml`` and replays the original's arm setup.
+
+    The setup (gymnasium-robotics ``MujocoFetchEnv._env_setup``): object joint
+    at the original's initial qpos, forward, mocap to the grip site plus
+    ``[-0.498, 0.005, -0.431 + gripper_extra_height]`` with quaternion
+    ``[1, 0, 1, 0]``, 10 control steps. Its final qpos/qvel is the reset state.
+    """
+    model = _compile(xml, physics)
+    data = mujoco.MjData(model)
+    has_object = xml in OBJECT_QPOS0
+    obj_joint = _id(model, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")
+    if has_object:
+        adr = model.jnt_qposadr[obj_joint]
+        data.qpos[adr : adr + 7] = OBJECT_QPOS0[xml]
+    mujoco.mj_forward(model, data)
+
+    grip_site = _id(model, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
+    data.mocap_pos[0] = GRIPPER_SETUP_OFFSET + np.array([0, 0, gripper_extra_height]) + data.site_xpos[grip_site]
+    data.mocap_quat[0] = GRIPPER_QUAT
+    for _ in range(SETUP_STEPS):
+        mujoco.mj_step(model, data, nstep=physics.n_substeps)
+    qpos0, qvel0 = data.qpos.copy(), data.qvel.copy()
+    initial_grip = data.site_xpos[grip_site].copy()
+    object_site = _id(model, mujoco.mjtObj.mjOBJ_SITE, "object0") if has_object else -1
+    height_offset = float(data.site_xpos[object_site][2]) if has_object else 0.0
+
+    # The reset state, as the original's _reset_sim leaves it (mj_resetData, then qpos/qvel).
+    mujoco.mj_resetData(model, data)
+    data.qpos[:], data.qvel[:] = qpos0, qvel0
+    mujoco.mj_forward(model, data)
+
+    fingers = [
+        _id(model, mujoco.mjtObj.mjOBJ_JOINT, f"robot0:{s}_gripper_finger_joint") for s in ("r", "l")
+    ]
+    finger_act = [
+        _id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"robot0:{s}_gripper_finger_joint") for s in ("r", "l")
+    ]
+    gripper_body = _id(model, mujoco.mjtObj.mjOBJ_BODY, "robot0:gripper_link")
+    object_body = _id(model, mujoco.mjtObj.mjOBJ_BODY, "object0")
+    return FetchModel(
+        mj_model=model,
+        grip_site=grip_site,
+        object_site=object_site,
+        gripper_body=gripper_body,
+        object_qpos_adr=int(model.jnt_qposadr[obj_joint]) if has_object else -1,
+        object_qvel_adr=int(model.jnt_dofadr[obj_joint]) if has_object else -1,
+        finger_qpos_adr=model.jnt_qposadr[fingers].astype(np.int32),
+        finger_qvel_adr=model.jnt_dofadr[fingers].astype(np.int32),
+        finger_act=np.array([a for a in finger_act if a >= 0], dtype=np.int32),
+        grip_dof_mask=_dof_mask(model, model.site_bodyid[grip_site]),
+        object_dof_mask=_dof_mask(model, object_body) if has_object else np.zeros(model.nv),
+        qpos0=qpos0,
+        qvel0=qvel0,
+        initial_grip=initial_grip,
+        height_offset=height_offset,
+        setup_data=data,
+    )
