@@ -61,8 +61,9 @@ LAYOUT_ACTIONS = np.array(
     ]
 )
 # Object free-joint velocity (linear xyz, angular xyz) set after the layout
-# reset so that the object's euler angles and velocities are not all zero.
-LAYOUT_OBJECT_QVEL = np.array([0.3, -0.2, 0.0, 1.0, -0.5, 3.0])
+# reset: the object is tossed up and tumbles through the 5 steps, so its
+# euler angles and velocities are all informative.
+LAYOUT_OBJECT_QVEL = np.array([0.3, -0.2, 1.5, 4.0, -2.0, 3.0])
 
 # Free-space runs put the object here, relative to initial_gripper_xpos[:2];
 # the gripper paths stay in y >= -0.07 of the start, >= 0.15 m away.
