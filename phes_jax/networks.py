@@ -1,0 +1,390 @@
+"""Actor and critic networks: the baselines concat MLPs and goal-conditioned cross-attention.
+
+Both families take normalised inputs (see ``phes_jax.normalizer``):
+``actor(obs_n, goal_n) -> action`` in ``[-1, 1]`` and
+``critic(obs_n, goal_n, action) -> q`` with the leading axes of the inputs.
+
+* ``kind="mlp"`` (E0/E1): OpenAI baselines HER, ``layers`` x ``hidden`` ReLU
+  layers on ``[obs, goal]`` (critic: ``[obs, goal, action]``), Xavier-uniform
+  kernels and zero biases, ``tanh`` actor output.
+* ``kind="attention"`` (E2/E3): the observation is cut into one token per
+  semantic slice (the env's ``obs_tokens``), each a linear embedding of its
+  slice plus a learned type embedding; the goal becomes one token per
+  coordinate (``goal_tokens="coordinates"``), each a linear embedding of that
+  coordinate plus a type embedding, optionally plus one token of the whole goal
+  (``"coordinates+goal"``). ``attn_layers`` blocks of multi-head
+  cross-attention (queries: state tokens; keys = values: goal tokens), each
+  followed by residual + layer norm, a ReLU feed-forward, residual + layer norm,
+  update the state tokens; they are mean-pooled, concatenated with the
+  normalised observation and fed to the ``layers`` x ``hidden`` MLP head. The
+  critic concatenates the action after the fusion, at the head's input.
+
+Because there are several keys, the softmax weights depend on state and goal
+and the attended vector is not a linear map of the goal (the degenerate
+single-query/single-key form is). The weights of every block are sown into the
+``"intermediates"`` collection; ``attention_weights`` returns them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import block_diag
+
+from envs.base import Token, check_tokens, require
+
+KINDS = ("mlp", "attention")
+GOAL_TOKENS = ("coordinates", "coordinates+goal")
+
+_xavier = nn.initializers.xavier_uniform()
+_type_init = nn.initializers.normal(stddev=0.02)
+# Xavier-uniform for a stack of 1 -> features embeddings (one row per goal coordinate).
+_coordinate_init = nn.initializers.variance_scaling(1.0, "fan_avg", "uniform", in_axis=(), batch_axis=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Shape-defining options of the actor and critic.
+
+    Attributes:
+      kind: ``"mlp"`` (baselines concat MLP) or ``"attention"`` (cross-attention fusion).
+      hidden: width of the MLP (for ``"attention"``: of the MLP head).
+      layers: hidden layers of the MLP / head.
+      embed_dim: token width of the attention (``"attention"`` only).
+      heads: attention heads; must divide ``embed_dim``.
+      attn_layers: cross-attention blocks (depth of the fusion).
+      ff_dim: hidden width of each block's feed-forward.
+      goal_tokens: ``"coordinates"`` (one token per goal coordinate) or
+        ``"coordinates+goal"`` (plus one token of the whole goal).
+      fold_goal_projection: compute each block's keys and values directly as an
+        affine map of the goal token's input (the composition of the goal
+        embedding and the key/value projection, the same function class) instead
+        of embedding the goal tokens and projecting them; saves a matmul per block.
+    """
+
+    kind: str = "mlp"
+    hidden: int = 256
+    layers: int = 3
+    embed_dim: int = 64
+    heads: int = 4
+    attn_layers: int = 1
+    ff_dim: int = 128
+    goal_tokens: str = "coordinates"
+    fold_goal_projection: bool = False
+
+    def validate(self) -> None:
+        """Raises ``envs.base.ConfigError`` (a ``ValueError``) naming the bad field."""
+        require(self.kind in KINDS, "kind", f"must be one of {KINDS}, got {self.kind!r}")
+        for name in ("hidden", "layers", "embed_dim", "heads", "attn_layers", "ff_dim"):
+            value = getattr(self, name)
+            require(isinstance(value, int) and value > 0, name, f"must be a positive int, got {value!r}")
+        require(
+            self.embed_dim % self.heads == 0,
+            "heads",
+            f"must divide embed_dim={self.embed_dim}, got {self.heads}; pick heads in "
+            f"{[h for h in range(1, self.embed_dim + 1) if self.embed_dim % h == 0]}",
+        )
+        require(
+            self.goal_tokens in GOAL_TOKENS, "goal_tokens", f"must be one of {GOAL_TOKENS}, got {self.goal_tokens!r}"
+        )
+
+
+class MLP(nn.Module):
+    """ReLU MLP as baselines' ``nn``: Xavier-uniform kernels, zero biases, linear output."""
+
+    features: Sequence[int]
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.features[:-1]:
+            x = nn.relu(nn.Dense(width, kernel_init=_xavier)(x))
+        return nn.Dense(self.features[-1], kernel_init=_xavier)(x)
+
+
+class StateTokens(nn.Module):
+    """One token per observation slice: a linear embedding of the slice plus a type embedding.
+
+    The per-slice kernels are assembled into one block-diagonal matrix so the
+    embedding of all tokens is a single matmul.
+    """
+
+    tokens: tuple[Token, ...]
+    embed_dim: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """``[..., obs_size] -> [..., n_tokens, embed_dim]``."""
+        kernels = [self.param(t.name, _xavier, (t.stop - t.start, self.embed_dim)) for t in self.tokens]
+        types = self.param("type", _type_init, (len(self.tokens), self.embed_dim))
+        x = obs @ block_diag(*kernels)
+        return x.reshape(*obs.shape[:-1], len(self.tokens), self.embed_dim) + types
+
+
+class GoalTokens(nn.Module):
+    """Goal tokens: each coordinate (and optionally the whole goal) linearly embedded plus a type embedding."""
+
+    goal_size: int
+    features: int
+    whole_goal: bool
+
+    @nn.compact
+    def __call__(self, goal: jax.Array) -> jax.Array:
+        """``[..., goal_size] -> [..., n_goal_tokens, features]``."""
+        kernel = self.param("coordinate", _coordinate_init, (self.goal_size, self.features))
+        x = goal[..., :, None] * kernel
+        if self.whole_goal:
+            whole = self.param("whole", _xavier, (self.goal_size, self.features))
+            x = jnp.concatenate([x, (goal @ whole)[..., None, :]], axis=-2)
+        return x + self.param("type", _type_init, x.shape[-2:])
+
+
+class CrossAttentionBlock(nn.Module):
+    """Multi-head cross-attention (Q: state tokens, K = V: goal tokens), residual + LN, FF, residual + LN.
+
+    Sows the attention weights ``[..., heads, n_state_tokens, n_goal_tokens]``
+    (they sum to 1 over the goal tokens) into ``intermediates/attention_weights``.
+    """
+
+    config: NetworkConfig
+    goal_size: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array, goal: jax.Array, goal_tokens: jax.Array | None) -> jax.Array:
+        """Updates the state tokens ``x`` ``[..., S, E]`` with what they read from the goal.
+
+        Args:
+          x: state tokens.
+          goal: ``[..., goal_size]`` normalised goal (used with ``fold_goal_projection``).
+          goal_tokens: ``[..., G, E]`` embedded goal tokens (``None`` with ``fold_goal_projection``).
+        """
+        cfg = self.config
+        e, h = cfg.embed_dim, cfg.heads
+        if cfg.fold_goal_projection:
+            kv = GoalTokens(self.goal_size, 2 * e, cfg.goal_tokens == "coordinates+goal", name="goal_kv")(goal)
+        else:
+            kv = nn.Dense(2 * e, kernel_init=_xavier, name="kv")(goal_tokens)
+        k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
+        v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
+        q = nn.Dense(e, kernel_init=_xavier, name="q")(x).reshape(*x.shape[:-1], h, e // h)
+        logits = jnp.einsum("...shd,...ghd->...hsg", q, k) * (e // h) ** -0.5
+        weights = jax.nn.softmax(logits, axis=-1)
+        self.sow("intermediates", "attention_weights", weights)
+        attended = jnp.einsum("...hsg,...ghd->...shd", weights, v).reshape(x.shape)
+        x = nn.LayerNorm(name="ln_attn")(x + nn.Dense(e, kernel_init=_xavier, name="out")(attended))
+        ff = nn.Dense(e, kernel_init=_xavier, name="ff_out")(
+            nn.relu(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in")(x))
+        )
+        return nn.LayerNorm(name="ln_ff")(x + ff)
+
+
+class CrossAttentionFusion(nn.Module):
+    """State tokens attend to goal tokens through ``attn_layers`` blocks; returns the mean-pooled tokens."""
+
+    config: NetworkConfig
+    obs_tokens: tuple[Token, ...]
+    goal_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """``obs [..., obs_size]``, ``goal [..., goal_size]`` -> ``[..., embed_dim]``."""
+        cfg = self.config
+        x = StateTokens(self.obs_tokens, cfg.embed_dim, name="state_tokens")(obs)
+        goal_tokens = None
+        if not cfg.fold_goal_projection:
+            whole = cfg.goal_tokens == "coordinates+goal"
+            goal_tokens = GoalTokens(self.goal_size, cfg.embed_dim, whole, name="goal_tokens")(goal)
+        for i in range(cfg.attn_layers):
+            x = CrossAttentionBlock(cfg, self.goal_size, name=f"block_{i}")(x, goal, goal_tokens)
+        return jnp.mean(x, axis=-2)
+
+
+class ConcatActor(nn.Module):
+    """Baselines actor: ``tanh(MLP([obs, goal]))``."""
+
+    config: NetworkConfig
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """``[..., obs_size], [..., goal_size] -> [..., action_size]`` in ``[-1, 1]``."""
+        cfg = self.config
+        return jnp.tanh(MLP((cfg.hidden,) * cfg.layers + (self.action_size,))(jnp.concatenate([obs, goal], -1)))
+
+
+class ConcatCritic(nn.Module):
+    """Baselines critic: ``MLP([obs, goal, action])``."""
+
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
+        """``[..., obs_size], [..., goal_size], [..., action_size] -> q [...]``."""
+        cfg = self.config
+        return MLP((cfg.hidden,) * cfg.layers + (1,))(jnp.concatenate([obs, goal, action], -1))[..., 0]
+
+
+class AttentionActor(nn.Module):
+    """``tanh(MLP([fusion(obs, goal), obs]))``."""
+
+    config: NetworkConfig
+    obs_tokens: tuple[Token, ...]
+    goal_size: int
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """``[..., obs_size], [..., goal_size] -> [..., action_size]`` in ``[-1, 1]``."""
+        cfg = self.config
+        fused = CrossAttentionFusion(cfg, self.obs_tokens, self.goal_size, name="fusion")(obs, goal)
+        head = MLP((cfg.hidden,) * cfg.layers + (self.action_size,), name="head")
+        return jnp.tanh(head(jnp.concatenate([fused, obs], -1)))
+
+
+class AttentionCritic(nn.Module):
+    """``MLP([fusion(obs, goal), obs, action])``: the action joins after the fusion."""
+
+    config: NetworkConfig
+    obs_tokens: tuple[Token, ...]
+    goal_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
+        """``[..., obs_size], [..., goal_size], [..., action_size] -> q [...]``."""
+        cfg = self.config
+        fused = CrossAttentionFusion(cfg, self.obs_tokens, self.goal_size, name="fusion")(obs, goal)
+        head = MLP((cfg.hidden,) * cfg.layers + (1,), name="head")
+        return head(jnp.concatenate([fused, obs, action], -1))[..., 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+    """The actor and critic modules of one agent (parameters live in the agent state).
+
+    Attributes:
+      actor: ``actor.apply(params, obs_n, goal_n) -> action [..., action_size]``.
+      critic: ``critic.apply(params, obs_n, goal_n, action) -> q [...]``.
+      config: the validated ``NetworkConfig``.
+      obs_size, goal_size, action_size: input / output sizes the modules were built for.
+    """
+
+    actor: nn.Module
+    critic: nn.Module
+    config: NetworkConfig
+    obs_size: int
+    goal_size: int
+    action_size: int
+
+
+def make_networks(
+    config: NetworkConfig, *, obs_size: int, goal_size: int, action_size: int, obs_tokens: tuple[Token, ...]
+) -> Networks:
+    """Builds the actor and critic of ``config.kind``.
+
+    Args:
+      config: network options.
+      obs_size, goal_size, action_size: sizes of the observation, goal and action.
+      obs_tokens: the env's ``obs_tokens``, tiling ``[0, obs_size)``; one state token per entry.
+
+    Raises:
+      ValueError: invalid ``config``, a token layout that does not tile the
+        observation, or repeated token names.
+    """
+    config.validate()
+    obs_tokens = tuple(obs_tokens)
+    check_tokens(obs_tokens, obs_size)
+    names = [t.name for t in obs_tokens]
+    if len(set(names)) != len(names):
+        raise ValueError(f"obs_tokens names must be unique, got {names}; rename the repeated tokens")
+    if config.kind == "mlp":
+        actor: nn.Module = ConcatActor(config, action_size)
+        critic: nn.Module = ConcatCritic(config)
+    else:
+        actor = AttentionActor(config, obs_tokens, goal_size, action_size)
+        critic = AttentionCritic(config, obs_tokens, goal_size)
+    return Networks(actor, critic, config, obs_size, goal_size, action_size)
+
+
+def init_params(networks: Networks, rng: jax.Array) -> tuple[Any, Any]:
+    """Initial ``(actor_params, critic_params)`` from one key."""
+    k_actor, k_critic = jax.random.split(rng)
+    obs = jnp.zeros((1, networks.obs_size))
+    goal = jnp.zeros((1, networks.goal_size))
+    action = jnp.zeros((1, networks.action_size))
+    return networks.actor.init(k_actor, obs, goal), networks.critic.init(k_critic, obs, goal, action)
+
+
+def param_count(params: Any) -> int:
+    """Number of scalars in a parameter pytree."""
+    return int(sum(x.size for x in jax.tree.leaves(params)))
+
+
+def attention_weights(module: nn.Module, params: Any, *inputs: jax.Array) -> jax.Array:
+    """Attention weights of every cross-attention block of an actor or critic.
+
+    Args:
+      module: ``networks.actor`` or ``networks.critic`` of an ``"attention"`` network.
+      params: its parameters.
+      *inputs: the module's inputs (``obs_n, goal_n`` for the actor, plus ``action`` for the critic).
+
+    Returns:
+      ``[attn_layers, ..., heads, n_state_tokens, n_goal_tokens]``; row ``[l, ..., h, i, :]``
+      is how state token ``i`` distributes its attention over the goal tokens.
+
+    Raises:
+      ValueError: ``module`` has no attention (``kind="mlp"``).
+    """
+    if not isinstance(module, (AttentionActor, AttentionCritic)):
+        raise ValueError(f"{type(module).__name__} has no attention; build the networks with kind='attention'")
+    _, state = module.apply(params, *inputs, mutable=["intermediates"])
+    fusion = state["intermediates"]["fusion"]
+    return jnp.stack([fusion[f"block_{i}"]["attention_weights"][0] for i in range(module.config.attn_layers)])
+
+
+def size_matched(
+    config: NetworkConfig,
+    *,
+    obs_size: int,
+    goal_size: int,
+    action_size: int,
+    obs_tokens: tuple[Token, ...],
+    reference: NetworkConfig = NetworkConfig(),
+) -> NetworkConfig:
+    """An attention config whose head width makes actor + critic as large as ``reference``'s.
+
+    Every attention option of ``config`` is kept; only ``hidden`` (the head
+    width, a multiple of 8) is chosen so the total parameter count of actor and
+    critic is closest to that of ``reference`` (by default the baselines 3 x 256 MLPs).
+
+    Raises:
+      ValueError: ``config`` is not ``kind="attention"``, or the attention
+        alone (head width 8) is already larger than ``reference``.
+    """
+    if config.kind != "attention":
+        raise ValueError(f"size_matched: config.kind must be 'attention', got {config.kind!r}")
+    sizes = dict(obs_size=obs_size, goal_size=goal_size, action_size=action_size, obs_tokens=obs_tokens)
+
+    def count(cfg: NetworkConfig) -> int:
+        networks = make_networks(cfg, **sizes)
+        return param_count(jax.eval_shape(lambda rng: init_params(networks, rng), jax.random.key(0)))
+
+    target = count(reference)
+    # The count is exactly quadratic in the head width: fit it at three widths and solve.
+    xs = np.array([8.0, 16.0, 32.0])
+    ys = np.array([count(dataclasses.replace(config, hidden=int(w))) for w in xs], np.float64)
+    a, b, c = np.linalg.solve(np.stack([xs**2, xs, np.ones(3)], 1), ys)
+    if ys[0] > target:
+        raise ValueError(
+            f"size_matched: the attention part alone has more parameters ({int(ys[0])}) than the "
+            f"reference ({target}); reduce embed_dim, ff_dim or attn_layers"
+        )
+    width = (-b + np.sqrt(b * b - 4 * a * (c - target))) / (2 * a)
+    candidates = {max(8, 8 * int(width // 8)), 8 * int(width // 8) + 8}
+    return min(
+        (dataclasses.replace(config, hidden=w) for w in sorted(candidates)),
+        key=lambda cfg: abs(count(cfg) - target),
+    )
