@@ -1,0 +1,143 @@
+"""Learning curves and ``summary.json`` of one sweep point, from its metric rows.
+
+Both read the rows ``runlog`` writes (one per seed and epoch), so they can be
+redrawn from a run folder at any time.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+SUCCESS = "eval/success"
+TARGET = 0.9
+CURVES = ("success_vs_epochs.png", "success_vs_env_steps.png")
+
+
+def success_keys(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The eval success metrics present: ``eval/success`` first, then each tolerance."""
+    keys = sorted(k for k in rows[0] if k.startswith(SUCCESS + "@"))
+    return [SUCCESS, *keys]
+
+
+def by_epoch(rows: Sequence[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(epochs [E], values [E, seeds])`` of ``key``, epochs ascending, seeds by index."""
+    epochs = sorted({r["epoch"] for r in rows})
+    seeds = sorted({r["seed"] for r in rows})
+    table = {(r["epoch"], r["seed"]): r[key] for r in rows}
+    values = np.array([[table[(e, s)] for s in seeds] for e in epochs], dtype=np.float64)
+    return np.array(epochs), values
+
+
+def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 10_000, seed: int = 0):
+    """Percentile bootstrap interval of the mean over ``values`` (seeds).
+
+    Returns:
+      ``(low, high)``; both equal the value itself for a single seed.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), size=(resamples, len(x)))].mean(axis=1)
+    tail = (1.0 - level) / 2.0
+    return float(np.quantile(means, tail)), float(np.quantile(means, 1.0 - tail))
+
+
+def first_reaching(rows: Sequence[dict[str, Any]], key: str = SUCCESS, target: float = TARGET):
+    """First epoch (and its env steps) at which the seed-mean of ``key`` is >= ``target``.
+
+    Returns:
+      ``(epoch, env_steps)``, or ``(None, None)`` if never reached.
+    """
+    epochs, values = by_epoch(rows, key)
+    _, steps = by_epoch(rows, "train/env_steps")
+    hit = np.nonzero(values.mean(axis=1) >= target)[0]
+    if len(hit) == 0:
+        return None, None
+    return int(epochs[hit[0]]), int(steps[hit[0]].mean())
+
+
+def plot_curves(rows: Sequence[dict[str, Any]], folder: Path, title: str) -> list[Path]:
+    """Draws eval success vs epochs and vs env steps: seed mean, min-max band, per-seed lines.
+
+    Returns:
+      The written PNG paths.
+    """
+    epochs, _ = by_epoch(rows, SUCCESS)
+    _, steps = by_epoch(rows, "train/env_steps")
+    xs = {CURVES[0]: (epochs, "epoch"), CURVES[1]: (steps.mean(axis=1), "env steps (per seed)")}
+    paths = []
+    for name, (x, xlabel) in xs.items():
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+        for i, key in enumerate(success_keys(rows)):
+            _, v = by_epoch(rows, key)
+            color = f"C{i}"
+            label = "success (task threshold)" if key == SUCCESS else f"success at {key.split('@')[1]} m"
+            ax.plot(x, v.mean(axis=1), color=color, label=f"{label}, mean of {v.shape[1]} seeds")
+            ax.fill_between(x, v.min(axis=1), v.max(axis=1), color=color, alpha=0.2, linewidth=0)
+            if v.shape[1] > 1:
+                ax.plot(x, v, color=color, alpha=0.35, linewidth=0.7)
+        ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("eval success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        fig.tight_layout()
+        path = Path(folder) / name
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def summarize(rows: Sequence[dict[str, Any]], extra: dict[str, Any]) -> dict[str, Any]:
+    """The summary of one sweep point.
+
+    Args:
+      rows: its metric rows.
+      extra: fields added as they are (parameter counts, label, ...).
+
+    Returns:
+      Final eval success per success metric (seed mean, per-seed values, 95% bootstrap
+      interval over seeds), the first epoch and env step at which the seed-mean
+      eval success reaches 90%, throughput and wall time.
+    """
+    epochs, _ = by_epoch(rows, SUCCESS)
+    last = [r for r in rows if r["epoch"] == epochs[-1]]
+    last.sort(key=lambda r: r["seed"])
+    final = {}
+    for key in success_keys(rows):
+        values = [r[key] for r in last]
+        low, high = bootstrap_ci(values)
+        final[key] = {"mean": float(np.mean(values)), "ci95": [low, high], "per_seed": values}
+    reach = {}
+    for key in success_keys(rows):
+        epoch, steps = first_reaching(rows, key)
+        reach[key] = {"epoch": epoch, "env_steps": steps}
+    _, sps = by_epoch(rows, "time/sps")
+    return {
+        "epochs": int(epochs[-1]),
+        "seeds": len(last),
+        "final": final,
+        "first_reaching_0.9": reach,
+        "env_steps_per_seed": int(last[0]["train/env_steps"]),
+        "sps_median": float(np.median(sps[:, 0])),
+        "wall_time_s": float(last[0]["time/wall_s"]),
+        **extra,
+    }
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> None:
+    """Writes ``summary`` as indented JSON."""
+    Path(path).write_text(json.dumps(summary, indent=2) + "\n")
+
+
+__all__ = ["CURVES", "SUCCESS", "TARGET", "bootstrap_ci", "by_epoch", "first_reaching", "plot_curves", "summarize", "write_summary"]
