@@ -1,0 +1,252 @@
+"""Concat MLP and cross-attention networks: shapes, token layouts, parameter counts, attention."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.base import Token
+from envs.fetch.env import OBJECT_TOKENS, REACH_TOKENS
+from envs.point import PointReach
+from phes_jax import networks as N
+
+FETCH = dict(obs_size=25, goal_size=3, action_size=4, obs_tokens=OBJECT_TOKENS)
+REACH = dict(obs_size=10, goal_size=3, action_size=4, obs_tokens=REACH_TOKENS)
+POINT = dict(obs_size=4, goal_size=2, action_size=2, obs_tokens=PointReach.obs_tokens)
+# One state token of the whole observation and a 1-d goal: the degenerate single-query/single-key form.
+SINGLE = dict(obs_size=25, goal_size=1, action_size=4, obs_tokens=(Token("all", 0, 25),))
+LAYOUTS = {"fetch": FETCH, "reach": REACH, "point": POINT, "single": SINGLE}
+SMALL_ATTENTION = N.NetworkConfig(kind="attention", hidden=32, layers=2, embed_dim=16, heads=4, ff_dim=32)
+
+
+@functools.lru_cache(maxsize=None)
+def _build(config, layout="fetch"):
+    """Networks and their initial ``(actor_params, critic_params)``, built once per test session."""
+    nets = N.make_networks(config, **LAYOUTS[layout])
+    return nets, N.init_params(nets, jax.random.key(0))
+
+
+def _count(config, layout="fetch"):
+    """Total parameters of actor and critic, from shapes only."""
+    nets = N.make_networks(config, **LAYOUTS[layout])
+    return N.param_count(jax.eval_shape(lambda rng: N.init_params(nets, rng), jax.random.key(0)))
+
+
+def _inputs(sizes, batch=7, seed=1, scale=1.0):
+    k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
+    return (
+        scale * jax.random.normal(k1, (batch, sizes["obs_size"])),
+        scale * jax.random.normal(k2, (batch, sizes["goal_size"])),
+        jax.random.uniform(k3, (batch, sizes["action_size"]), minval=-1, maxval=1),
+    )
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("kind", "transformer"), ("heads", 3), ("hidden", 0), ("attn_layers", -1), ("goal_tokens", "pairs")],
+)
+def test_config_errors_name_the_field(field, value):
+    config = dataclasses.replace(N.NetworkConfig(kind="attention"), **{field: value})
+    with pytest.raises(ValueError, match=field):
+        N.make_networks(config, **FETCH)
+
+
+@pytest.mark.parametrize(
+    "tokens",
+    [
+        OBJECT_TOKENS[:-1],  # stops short of the observation
+        OBJECT_TOKENS[:3] + OBJECT_TOKENS[4:],  # gap
+        (Token("a", 0, 3), Token("b", 2, 25)),  # overlap
+    ],
+)
+def test_layout_that_does_not_tile_the_observation_is_rejected(tokens):
+    for kind in N.KINDS:
+        with pytest.raises(ValueError, match="token layout"):
+            N.make_networks(N.NetworkConfig(kind=kind), **{**FETCH, "obs_tokens": tokens})
+
+
+def test_repeated_token_names_are_rejected():
+    tokens = (Token("pos", 0, 2), Token("pos", 2, 4))
+    with pytest.raises(ValueError, match="unique"):
+        N.make_networks(SMALL_ATTENTION, obs_size=4, goal_size=2, action_size=2, obs_tokens=tokens)
+
+
+@pytest.mark.parametrize(
+    "config, layout",
+    [(N.NetworkConfig(), "fetch"), (SMALL_ATTENTION, "fetch"), (SMALL_ATTENTION, "reach"), (SMALL_ATTENTION, "point")],
+    ids=["mlp-fetch", "attention-fetch", "attention-reach", "attention-point"],
+)
+def test_shapes_and_action_range(config, layout):
+    nets, (actor_p, critic_p) = _build(config, layout)
+    sizes = LAYOUTS[layout]
+    obs, goal, action = _inputs(sizes, scale=5.0)
+    pi = nets.actor.apply(actor_p, obs, goal)
+    q = nets.critic.apply(critic_p, obs, goal, action)
+    assert pi.shape == (7, sizes["action_size"]) and q.shape == (7,)
+    assert float(jnp.max(jnp.abs(pi))) <= 1.0
+    assert float(jnp.std(pi)) > 1e-3 and float(jnp.std(q)) > 1e-3
+
+
+def test_mlp_is_the_baselines_network():
+    nets, (actor_p, critic_p) = _build(N.NetworkConfig())
+    dense = lambda n_in, n_out: (n_in + 1) * n_out  # noqa: E731
+    assert N.param_count(actor_p) == dense(28, 256) + 2 * dense(256, 256) + dense(256, 4)
+    assert N.param_count(critic_p) == dense(32, 256) + 2 * dense(256, 256) + dense(256, 1)
+    # Forward pass by hand: relu layers, tanh output; zero biases and Xavier-uniform kernels at init.
+    obs, goal, action = _inputs(FETCH)
+    layers = [actor_p["params"]["MLP_0"][f"Dense_{i}"] for i in range(4)]
+    x = np.concatenate([obs, goal], -1)
+    for i, layer in enumerate(layers):
+        assert not np.any(layer["bias"])
+        fan_in, fan_out = layer["kernel"].shape
+        assert np.max(np.abs(layer["kernel"])) <= np.sqrt(6 / (fan_in + fan_out))
+        x = x @ layer["kernel"] + layer["bias"]
+        x = np.maximum(x, 0) if i < 3 else np.tanh(x)
+    np.testing.assert_allclose(nets.actor.apply(actor_p, obs, goal), x, atol=1e-5)
+
+
+def test_size_matched_attention_has_the_mlp_parameter_count():
+    mlp_count = _count(N.NetworkConfig())
+    assert mlp_count == 280325
+    matched = N.size_matched(N.NetworkConfig(kind="attention"), **FETCH)
+    assert matched.kind == "attention" and matched.embed_dim == 64 and matched.hidden % 8 == 0
+    assert _count(N.NetworkConfig(kind="attention")) > 1.3 * mlp_count  # so matching had work to do
+    error = abs(_count(matched) - mlp_count)
+    assert error / mlp_count < 0.03
+    for other in (matched.hidden - 8, matched.hidden + 8):
+        assert error <= abs(_count(dataclasses.replace(matched, hidden=other)) - mlp_count)
+
+
+def test_each_state_token_embeds_only_its_own_slice():
+    emb = N.StateTokens(OBJECT_TOKENS, 8)
+    obs = jax.random.normal(jax.random.key(0), (25,))
+    params = emb.init(jax.random.key(1), obs)
+    base = emb.apply(params, obs)
+    for i, tok in enumerate(OBJECT_TOKENS):
+        moved = emb.apply(params, obs.at[tok.start].add(1.0))
+        changed = np.flatnonzero(np.max(np.abs(np.asarray(moved - base)), axis=-1) > 1e-6)
+        assert changed.tolist() == [i], tok.name
+        kernel = params["params"][tok.name]
+        np.testing.assert_allclose(moved[i] - base[i], kernel[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("goal_tokens, n_tokens", [("coordinates", 3), ("coordinates+goal", 4)])
+def test_goal_tokens(goal_tokens, n_tokens):
+    emb = N.GoalTokens(3, 8, goal_tokens == "coordinates+goal")
+    goal = jnp.array([0.3, -1.0, 2.0])
+    params = emb.init(jax.random.key(1), goal)
+    base = emb.apply(params, goal)
+    assert base.shape == (n_tokens, 8)
+    for j in range(3):
+        changed = np.flatnonzero(np.max(np.abs(np.asarray(emb.apply(params, goal.at[j].add(1.0)) - base)), -1) > 1e-6)
+        assert changed.tolist() == ([j, 3] if n_tokens == 4 else [j])
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        SMALL_ATTENTION,
+        dataclasses.replace(SMALL_ATTENTION, attn_layers=2, goal_tokens="coordinates+goal"),
+        dataclasses.replace(SMALL_ATTENTION, fold_goal_projection=True),
+    ],
+    ids=["default", "deep+whole-goal", "folded"],
+)
+def test_attention_weights_are_distributions_that_follow_the_goal(config):
+    nets, (actor_p, critic_p) = _build(config)
+    obs, goal, action = _inputs(FETCH, scale=2.0)
+    n_goal = 3 + (config.goal_tokens == "coordinates+goal")
+    for module, params, inputs in ((nets.actor, actor_p, (obs, goal)), (nets.critic, critic_p, (obs, goal, action))):
+        w = N.attention_weights(module, params, *inputs)
+        assert w.shape == (config.attn_layers, 7, config.heads, 9, n_goal)
+        assert float(jnp.min(w)) > 0
+        np.testing.assert_allclose(jnp.sum(w, -1), 1.0, atol=1e-5)
+        # Different state tokens attend differently, and the weights move with the goal.
+        assert float(jnp.max(jnp.std(w, axis=-2))) > 1e-2
+        w_other = N.attention_weights(module, params, obs, -goal, *inputs[2:])
+        assert float(jnp.max(jnp.abs(w_other - w))) > 1e-2
+
+
+def test_attention_weights_of_an_mlp_is_an_error():
+    nets, (actor_p, _) = _build(N.NetworkConfig())
+    with pytest.raises(ValueError, match="kind='attention'"):
+        N.attention_weights(nets.actor, actor_p, *_inputs(FETCH)[:2])
+
+
+def _readout(config, layout, obs, goals, frozen_goal=None):
+    """Hand computation of the first block's attention readout ``W_o sum_j a_ij v_j + b_o``.
+
+    Returns ``(readout [n_goals, S, E], weights [n_goals, H, S, G], sown weights)``;
+    with ``frozen_goal`` the weights are those of that goal, only the values move.
+    """
+    nets, (actor_p, _) = _build(config, layout)
+    sizes = LAYOUTS[layout]
+    p = jax.tree.map(np.asarray, actor_p["params"]["fusion"])
+    e, h = config.embed_dim, config.heads
+    kernels = [p["state_tokens"][t.name] for t in sizes["obs_tokens"]]
+    x = np.stack([obs[t.start : t.stop] @ k for t, k in zip(sizes["obs_tokens"], kernels)]) + p["state_tokens"]["type"]
+    blk = p["block_0"]
+    q = (x @ blk["q"]["kernel"] + blk["q"]["bias"]).reshape(-1, h, e // h)
+
+    def keys_values(goal):
+        tokens = goal[:, None] * p["goal_tokens"]["coordinate"] + p["goal_tokens"]["type"]
+        kv = tokens @ blk["kv"]["kernel"] + blk["kv"]["bias"]
+        return kv[:, :e].reshape(-1, h, e // h), kv[:, e:].reshape(-1, h, e // h)
+
+    def weights(goal):
+        k, _ = keys_values(goal)
+        logits = np.einsum("shd,ghd->hsg", q, k) / np.sqrt(e // h)
+        z = np.exp(logits - logits.max(-1, keepdims=True))
+        return z / z.sum(-1, keepdims=True)
+
+    outs, ws = [], []
+    for goal in goals:
+        w = weights(goal if frozen_goal is None else frozen_goal)
+        _, v = keys_values(goal)
+        attended = np.einsum("hsg,ghd->shd", w, v).reshape(-1, e)
+        outs.append(attended @ blk["out"]["kernel"] + blk["out"]["bias"])
+        ws.append(w)
+    sown = N.attention_weights(nets.actor, actor_p, jnp.asarray(obs)[None].repeat(len(goals), 0), jnp.asarray(goals))
+    return np.stack(outs), np.stack(ws), np.asarray(sown[0])
+
+
+def test_attention_readout_is_not_a_linear_map_of_the_goal():
+    """The non-degeneracy proof.
+
+    The values are affine in the goal, so with attention weights that ignore the
+    goal (the single-key form, where softmax over one key is 1) the readout of
+    every state token is ``A g + c``: its second difference along any goal
+    segment vanishes and its goal-dependence is the same for every state. Here
+    the second difference is large, it vanishes once the weights are frozen (so
+    the non-linearity comes through the weights), and the goal's effect differs
+    between states; the same checks on the single-key module find it affine.
+    """
+    config = SMALL_ATTENTION
+    rng = np.random.default_rng(0)
+    obs_a, obs_b = rng.normal(size=(2, 25)) * 2
+    g1, g2 = rng.uniform(-3, 3, size=(2, 3))
+    goals = np.stack([g1, g2, (g1 + g2) / 2])
+
+    out, w, sown = _readout(config, "fetch", obs_a, goals)
+    np.testing.assert_allclose(w, sown, atol=1e-5)  # the hand computation is the module's attention
+    scale = np.abs(out[0] - out[1]).max()
+    second_diff = np.abs(out[0] + out[1] - 2 * out[2]).max()
+    assert second_diff > 0.1 * scale
+
+    frozen, _, _ = _readout(config, "fetch", obs_a, goals, frozen_goal=goals[2])
+    assert np.abs(frozen[0] + frozen[1] - 2 * frozen[2]).max() < 1e-5 * scale
+
+    out_b, _, _ = _readout(config, "fetch", obs_b, goals)
+    mixed = np.abs((out[0] - out[1]) - (out_b[0] - out_b[1])).max()
+    assert mixed > 0.1 * scale
+
+    # Control: one state token and one goal token is the degenerate form; the same checks find it affine.
+    d_goals = goals[:, :1]
+    d_out, d_w, _ = _readout(config, "single", obs_a, d_goals)
+    np.testing.assert_allclose(d_w, 1.0)
+    d_scale = np.abs(d_out[0] - d_out[1]).max()
+    assert np.abs(d_out[0] + d_out[1] - 2 * d_out[2]).max() < 1e-5 * d_scale
+    d_out_b, _, _ = _readout(config, "single", obs_b, d_goals)
+    assert np.abs((d_out[0] - d_out[1]) - (d_out_b[0] - d_out_b[1])).max() < 1e-5 * d_scale
