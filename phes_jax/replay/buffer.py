@@ -292,15 +292,17 @@ def make_buffer(
 
     def check_batch(state: BufferState, batch_size: int) -> None:
         _positive_int(batch_size, "batch_size")
-        if batch_size > capacity_steps:
+        per_episode = horizon * goals_per_step
+        if batch_size > capacity_episodes * per_episode:
             raise ReplayConfigError(
-                f"invalid 'batch_size': {batch_size} exceeds the buffer's capacity of {capacity_steps} transitions; "
-                f"lower batch_size or raise capacity"
+                f"invalid 'batch_size': {batch_size} exceeds the buffer's capacity of "
+                f"{capacity_episodes * per_episode} transitions; lower batch_size or raise capacity"
             )
         stored = _concrete_min(state.storage.size)
-        if stored is not None and stored * horizon < batch_size:
+        if stored is not None and stored * per_episode < batch_size:
             raise ReplayConfigError(
-                f"invalid 'batch_size': {batch_size} exceeds the {stored * horizon} stored transitions; add episodes first"
+                f"invalid 'batch_size': {batch_size} exceeds the {stored * per_episode} stored transitions; "
+                f"add episodes first"
             )
 
     def beta(hp: ReplayHParams, progress) -> jax.Array:
@@ -335,7 +337,8 @@ def make_buffer(
         Args:
           state: buffer state holding at least one episode.
           rng: PRNG key.
-          batch_size: ``B`` (static), at most the stored transitions.
+          batch_size: ``B`` (static), at most the stored transitions (steps for
+            ``"her"``, steps times ``k + 1`` for ``"phes"``).
           progress: fraction of training done in ``[0, 1]`` (annealing of beta; clipped).
 
         Returns:
