@@ -575,6 +575,8 @@ def key_help(defaults: Mapping[str, Any]) -> list[tuple[str, Any, bool, str]]:
     for key, value in flatten(defaults):
         if key == "sweep" or key.startswith("env."):
             continue
+        if key == "description":
+            value = "(text)"
         rows.append((key, value, key in TRACED_KEYS, docs.get(key, "")))
     return rows
 

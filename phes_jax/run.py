@@ -39,6 +39,7 @@ from phes_jax.checkpoint import Checkpoints
 PROG = "phes_jax.run"
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
+DEFAULT_CACHE = Path.home() / ".cache" / "phes_jax" / "xla"
 # flag -> config key; each flag is the same as --set KEY=VALUE
 FLAGS = {
     "env": "env",
@@ -85,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--exp",
-        default="E0",
+        default=None,
         help=f"experiment preset, one of {', '.join(cfg.EXPERIMENTS)} or a preset .json path (default: E0)",
     )
     meanings = cfg.attribute_docs(cfg.Config)
@@ -133,6 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
         "full: the preset as it is; cpu: the CPU default anywhere (default: auto)",
     )
     p.add_argument(
+        "--compile-cache",
+        default=str(DEFAULT_CACHE),
+        metavar="DIR",
+        help="persistent XLA compilation cache, so that rerunning or resuming a config skips compiling; "
+        f"'off' disables it (default: {DEFAULT_CACHE})",
+    )
+    p.add_argument(
         "--dry-run",
         action="store_true",
         help="check everything, print the resolved config and the memory it needs, then exit without training",
@@ -174,9 +182,9 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
       ConfigError: unknown experiment, key or value; a bad sweep.
     """
     given = [f for f in FLAGS if getattr(args, f) is not None]
-    if saved is not None and not (given or args.sets or args.sweep or args.exp != "E0" or args.size != "auto"):
+    if saved is not None and not (given or args.sets or args.sweep or args.exp or args.size != "auto"):
         return cfg.from_dict(saved)
-    data = cfg.load_preset(args.exp)
+    data = cfg.load_preset(args.exp or "E0")
     if args.size == "cpu" or (args.size == "auto" and _on_cpu()):
         data = cfg.merge(data, cfg.load_preset(cfg.CPU_PRESET))
     for flag in given:
@@ -218,7 +226,7 @@ def prepare(args: argparse.Namespace) -> Plan:
         raise cfg.ConfigError("--resume needs --out DIR, the folder of the run to continue")
     config = resolve_config(args, saved if args.resume else None)
     if out is None:
-        out = Path("runs") / f"{Path(args.exp).stem}-{config.env}-{datetime.now():%Y%m%d-%H%M%S}"
+        out = Path("runs") / f"{Path(args.exp or 'E0').stem}-{config.env}-{datetime.now():%Y%m%d-%H%M%S}"
     if saved is not None:
         diff = _differences(saved, cfg.to_dict(config))
         if not args.resume:
@@ -323,7 +331,7 @@ def execute(plan: Plan) -> int:
     t = time.perf_counter()
     compiled = epoch_fn.lower(state).compile()
     compile_s = time.perf_counter() - t
-    print(f"{PROG}: compiled one epoch in {compile_s:.1f} s", file=sys.stderr)
+    print(f"{PROG}: compiled one epoch in {compile_s:.1f} s (or loaded it from the compilation cache)", file=sys.stderr)
     counts = train.param_counts(trainer)
     steps_per_epoch = config.num_runs * trainer.steps_per_epoch
     extra = {"params": counts, "compile_s": compile_s, "device": jax.devices()[0].device_kind}
@@ -401,6 +409,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.dry_run:
         return 0
+    if args.compile_cache != "off":
+        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
     return execute(plan)
 
 
