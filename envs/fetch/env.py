@@ -32,6 +32,7 @@ from envs.base import GoalEnv, State, Token, check_tokens, register, replace_con
 from envs.fetch.model import CONES, FetchModel, Physics, build
 
 GRIPPER_QUAT = jnp.array([1.0, 0.0, 1.0, 0.0])
+PRECISIONS = ("highest", "high", "default")
 MAX_POS_DELTA = 0.05
 CONTROL_DT = 0.04
 
@@ -60,7 +61,7 @@ class FetchConfig:
 
     Task constants are those of the original's ``__init__``; ``n_substeps * timestep``
     must stay the original's 0.04 s control period. ``iterations``, ``ls_iterations``,
-    ``cone``, ``floor_contact`` and ``puck_sides`` trade fidelity for speed.
+    ``cone``, ``floor_contact``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
     """
 
     xml: str
@@ -84,6 +85,7 @@ class FetchConfig:
     floor_contact: bool = True
     puck_sides: int = 16
     max_qvel: float = 1e3
+    matmul_precision: str = "highest"
 
     def validate(self) -> None:
         """Raises ``ConfigError`` naming the first invalid field."""
@@ -108,6 +110,11 @@ class FetchConfig:
         )
         require(isinstance(self.puck_sides, int) and self.puck_sides >= 6, "puck_sides", "must be an int >= 6")
         require(len(self.target_offset) == 3, "target_offset", "must have 3 entries")
+        require(
+            self.matmul_precision in PRECISIONS,
+            "matmul_precision",
+            f"must be one of {PRECISIONS} (physics matmuls; 'default' lets GPUs use TF32), got {self.matmul_precision!r}",
+        )
 
     @property
     def physics(self) -> Physics:
@@ -303,10 +310,11 @@ class FetchEnv(GoalEnv):
             mocap_pos=(data.xpos[body] + action[:3] * MAX_POS_DELTA)[None],
             mocap_quat=(data.xquat[body] + GRIPPER_QUAT)[None],
         )
-        data = jax.lax.fori_loop(0, self.config.n_substeps, lambda _, d: mjx.step(self.sys, d), data)
-        if self.config.block_gripper:
-            data = data.replace(qpos=data.qpos.at[fm.finger_qpos_adr].set(0.0))
-            data = mjx.forward(self.sys, data)
+        with jax.default_matmul_precision(self.config.matmul_precision):
+            data = jax.lax.fori_loop(0, self.config.n_substeps, lambda _, d: mjx.step(self.sys, d), data)
+            if self.config.block_gripper:
+                data = data.replace(qpos=data.qpos.at[fm.finger_qpos_adr].set(0.0))
+                data = mjx.forward(self.sys, data)
         return data
 
     def step(self, state: State, action: jax.Array) -> State:

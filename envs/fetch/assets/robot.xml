@@ -1,11 +1,11 @@
 <!-- The Fetch arm of gymnasium-robotics 1.4.2 assets/fetch/robot.xml, reimplemented:
      - kinematic chain, joint axes/ranges/damping/armature/stiffness and inertials copied verbatim;
-     - the base slides (damping 1e11), torso lift (1e7) and head joints never move in these
-       tasks and are fixed: the base is placed by the including task file (the original's
-       slide qpos), the torso at lift 0 (its qpos0: with it the setup ends within 0.35 mm of
-       the original's grip position in every task; the original's torso creeps up ~6 mm per
-       episode, which the mocap weld absorbs); the head, cameras, e-stop and laser bodies do
-       not act on the arm and are left out;
+     - the base slides (damping 1e11) and head joints never move in these tasks and are
+       fixed: the base is placed by the including task file (the original's slide qpos);
+       the head, cameras, e-stop and laser bodies do not act on the arm and are left out;
+     - the torso lift joint stays: its qpos0 (0) lies below its range, so the limit lifts
+       it ~6 mm per episode in the original, and the gripper, whose mocap target is
+       re-based on its own pose every step, drifts with it;
      - link meshes become boxes of the meshes' bounding boxes (visual only, group 1);
      - the finger boxes are the original's collision geoms, unchanged.
      Include inside a body placed at the original base position. -->
@@ -15,6 +15,7 @@
     <geom class="robot0:visual" pos="0.001863 0 0.1818" quat="0.0001979 0.6898 8.133e-05 0.724" size="0.1896 0.2642 0.2916"/>
     <body name="robot0:torso_lift_link" pos="-0.0869 0 0.3774">
       <inertial diaginertia="0.3365 0.3354 0.0943" mass="10.7796" pos="-0.0013 -0.0009 0.2935" quat="0.9993 -0.0006 0.0336 0.0185"/>
+      <joint axis="0 0 1" limited="true" damping="1e+07" name="robot0:torso_lift_joint" range="0.0386 0.3861" type="slide"/>
       <geom class="robot0:visual" pos="-0.007789 0 0.315" quat="0.9997 0.0006052 0.02272 -0.0007462" size="0.1845 0.1711 0.2941"/>
       <body name="robot0:shoulder_pan_link" pos="0.1195 0 0.3486">
         <inertial diaginertia="0.009 0.0086 0.0041" mass="2.5587" pos="0.0927 -0.0056 0.0564" quat="-0.1364 0.7624 -0.1562 0.613"/>

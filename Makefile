@@ -1,0 +1,44 @@
+# phes_jax: install / test / run / bench / reference / ablation
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+REF_VENV ?= .venv-ref
+
+.PHONY: install test test-quick run bench reference reference-venv fidelity
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+install: $(BIN)/python
+	$(BIN)/pip install -q -e ".[test]"
+
+test: install
+	$(BIN)/python -m pytest -q
+
+test-quick: install
+	$(BIN)/python -m pytest -q -m "not slow"
+
+run: install
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/quickstart
+
+# Side environment with the original gymnasium-robotics 1.4.2 (needs mujoco <= 3.11).
+$(REF_VENV)/bin/python:
+	$(PY) -m venv $(REF_VENV)
+	$(REF_VENV)/bin/pip install -q --upgrade pip
+	$(REF_VENV)/bin/pip install -q mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2
+
+reference-venv: $(REF_VENV)/bin/python
+
+reference: reference-venv install
+	$(REF_VENV)/bin/python experiments/reference/generate.py --out-dir tests/data
+	$(BIN)/python -m pytest -q tests/test_reference_data.py
+
+fidelity: install
+	$(BIN)/python -m experiments.fidelity --out experiments/results
+
+bench: install reference-venv
+	$(BIN)/python -m experiments.bench_envs --out experiments/results --original-python $(REF_VENV)/bin/python
+	$(BIN)/python -m experiments.bench_replay --out experiments/results
+	$(BIN)/python -m experiments.bench_agent --out experiments/results
+	$(BIN)/python -m experiments.bench_train --out experiments/results

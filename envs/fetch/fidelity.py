@@ -1,0 +1,181 @@
+"""Replays the original's recorded runs on the MJX tasks and measures how far they drift apart.
+
+The reference (``tests/data/fetch_reference.npz``, made by
+``experiments/reference/generate.py`` in a gymnasium-robotics 1.4.2 side
+environment) holds, per task, start states and open-loop action sequences
+with the original's observation, qpos and qvel paths. Here each start state
+is mapped joint by joint onto the MJX model (the joints the reimplementation
+fixes are dropped), every sequence runs in one jitted, vmapped rollout, and
+:func:`compare` reduces the paths to the numbers the tests bound and the
+README reports.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs.base import State
+from envs.fetch.env import FetchEnv
+
+REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "fetch_reference"
+PREFIX = {"FetchReach": "reach", "FetchPush": "push", "FetchSlide": "slide", "FetchPickAndPlace": "pick_and_place"}
+CONTACT_SEQUENCES = {"push", "grasp", "strike"}
+
+
+def load_reference() -> tuple[dict[str, np.ndarray], dict]:
+    """The reference arrays (``name -> array``) and metadata."""
+    with np.load(f"{REFERENCE}.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    return arrays, json.loads(Path(f"{REFERENCE}.json").read_text())
+
+
+def sequences(arrays: dict[str, np.ndarray], task: str) -> list[str]:
+    """Names of the task's recorded 50-step sequences (free-space and contact runs)."""
+    prefix = PREFIX[task] + "/"
+    names = {k[len(prefix) :].split("/")[0] for k in arrays if k.startswith(prefix) and k.endswith("/actions")}
+    return sorted(n for n in names if arrays[f"{prefix}{n}/actions"].shape[0] == 50)
+
+
+def map_state(env: FetchEnv, meta: dict, qpos_ref: np.ndarray, qvel_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Maps the original's qpos/qvel onto the MJX model by joint name."""
+    info = meta["tasks"][PREFIX[env.name]]
+    ref_q = dict(zip(info["joint_names"], info["joint_qposadr"]))
+    ref_v = dict(zip(info["joint_names"], info["joint_dofadr"]))
+    m = env.fm.mj_model
+    qpos, qvel = env.fm.qpos0.copy(), env.fm.qvel0.copy()
+    width = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6), int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}
+    for j in range(m.njnt):
+        nq, nv = width.get(int(m.jnt_type[j]), (1, 1))
+        name = m.joint(j).name
+        qpos[m.jnt_qposadr[j] : m.jnt_qposadr[j] + nq] = qpos_ref[ref_q[name] : ref_q[name] + nq]
+        qvel[m.jnt_dofadr[j] : m.jnt_dofadr[j] + nv] = qvel_ref[ref_v[name] : ref_v[name] + nv]
+    return qpos, qvel
+
+
+def state_at(env: FetchEnv, qpos: jax.Array, qvel: jax.Array, goal: jax.Array) -> State:
+    """A reset state moved to ``qpos``/``qvel`` (forward pass run, observation recomputed)."""
+    obj_xy = qpos[env.fm.object_qpos_adr : env.fm.object_qpos_adr + 2] if env.config.has_object else None
+    state = env.reset_to(obj_xy, goal)
+    with jax.default_matmul_precision(env.config.matmul_precision):
+        data = mjx.forward(env.sys, state.pipeline_state.replace(qpos=qpos, qvel=qvel))
+    obs = env._obs(data)
+    return state.replace(pipeline_state=data, obs={**state.obs, "observation": obs, "achieved_goal": env._achieved(obs)})
+
+
+def rollout(env: FetchEnv, state: State, actions: jax.Array) -> dict[str, jax.Array]:
+    """Runs ``actions [T, A]`` from ``state``; paths include the start (``T + 1`` rows)."""
+
+    def body(s, a):
+        s = env.step(s, a)
+        d = s.pipeline_state
+        return s, (s.obs["observation"], d.qpos, d.qvel, s.metrics["diverged"])
+
+    _, (obs, qpos, qvel, diverged) = jax.lax.scan(body, state, actions)
+    d0 = state.pipeline_state
+    cat = lambda x0, xs: jnp.concatenate([x0[None], xs])
+    return {
+        "obs": cat(state.obs["observation"], obs),
+        "qpos": cat(d0.qpos, qpos),
+        "qvel": cat(d0.qvel, qvel),
+        "diverged": diverged,
+    }
+
+
+@partial(jax.jit, static_argnums=(0, 6))
+def _run_batch(env: FetchEnv, qpos, qvel, goal, actions, rng, n_random: int):
+    """Recorded start states and ``n_random`` fresh resets, rolled out in one vmapped scan."""
+    recorded = jax.vmap(partial(state_at, env))(qpos, qvel, goal)
+    fresh = jax.vmap(env.reset)(jax.random.split(rng, n_random))
+    states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), recorded, fresh)
+    return jax.vmap(partial(rollout, env))(states, actions)
+
+
+def kick_state(env: FetchEnv) -> tuple[np.ndarray, np.ndarray]:
+    """The reset state with a velocity no stable simulation reaches (object, or wrist joint, at 1e5)."""
+    qvel = env.fm.qvel0.copy()
+    adr = env.fm.object_qvel_adr if env.config.has_object else env.fm.finger_qvel_adr[0] - 1
+    qvel[adr] = 1e5
+    return env.fm.qpos0.copy(), qvel
+
+
+def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random: int, seed: int = 0) -> dict:
+    """Replays the task's recorded runs, a divergence kick and ``n_random`` random-action episodes.
+
+    The recorded runs are the 50-step sequences plus ``obs_layout`` (its 5
+    actions padded with zeros). ``kick`` starts from :func:`kick_state` with
+    random actions, so the divergence guard must fire on its first step.
+
+    Returns:
+      ``{"sequences": {name: paths}, "random": paths}``, paths as numpy arrays from :func:`rollout`.
+    """
+    p = PREFIX[env.name]
+    names = sequences(arrays, env.name) + ["obs_layout"]
+    rng = np.random.default_rng(seed)
+    T, A = env.episode_length, env.action_size
+    starts = [map_state(env, meta, arrays[f"{p}/{n}/start_qpos"], arrays[f"{p}/{n}/start_qvel"]) for n in names]
+    starts.append(kick_state(env))
+    goals = [arrays[f"{p}/{n}/start_goal"] if n != "obs_layout" else arrays[f"{p}/obs_layout/desired_goal"][0] for n in names]
+    goals.append(goals[0])
+    actions = [np.pad(arrays[f"{p}/{n}/actions"], ((0, T - arrays[f"{p}/{n}/actions"].shape[0]), (0, 0))) for n in names]
+    actions.append(rng.uniform(-1, 1, (T, A)))
+    actions = np.concatenate([np.stack(actions), rng.uniform(-1, 1, (n_random, T, A))])
+    out = _run_batch(
+        env,
+        np.stack([q for q, _ in starts]),
+        np.stack([v for _, v in starts]),
+        np.stack(goals),
+        actions,
+        jax.random.PRNGKey(seed),
+        n_random,
+    )
+    out = jax.tree.map(np.asarray, out)
+    names.append("kick")
+    k = len(names)
+    return {
+        "sequences": {n: jax.tree.map(lambda x, i=i: x[i], out) for i, n in enumerate(names)},
+        "random": jax.tree.map(lambda x: x[k:], out),
+    }
+
+
+def compare(env: FetchEnv, arrays: dict[str, np.ndarray], run: dict) -> dict[str, dict[str, float]]:
+    """Deviation of each replayed sequence from the original, in metres.
+
+    Keys per sequence: ``grip_max`` (max grip-site distance over the 51 states),
+    ``finger_max`` (max finger-qpos difference), and for object tasks
+    ``object_final`` / ``object_max`` (object-site distance), ``object_moved`` and
+    ``object_moved_ref`` (distance the object travelled here / in the original),
+    ``lift`` / ``lift_ref`` (max rise of the object's height).
+    """
+    p = PREFIX[env.name]
+    obj = env.config.has_object
+    fingers = slice(9, 11) if obj else slice(3, 5)
+    result = {}
+    for name, paths in run["sequences"].items():
+        if name in ("obs_layout", "kick"):
+            continue
+        ref = arrays[f"{p}/{name}/obs"]
+        ours = paths["obs"]
+        r = {
+            "grip_max": float(np.linalg.norm(ours[:, 0:3] - ref[:, 0:3], axis=1).max()),
+            "finger_max": float(np.abs(ours[:, fingers] - ref[:, fingers]).max()),
+        }
+        if obj:
+            dist = np.linalg.norm(ours[:, 3:6] - ref[:, 3:6], axis=1)
+            r.update(
+                object_final=float(dist[-1]),
+                object_max=float(dist.max()),
+                object_moved=float(np.linalg.norm(ours[-1, 3:6] - ours[0, 3:6])),
+                object_moved_ref=float(np.linalg.norm(ref[-1, 3:6] - ref[0, 3:6])),
+                lift=float(ours[:, 5].max() - ours[0, 5]),
+                lift_ref=float(ref[:, 5].max() - ref[0, 5]),
+            )
+        result[name] = r
+    return result

@@ -1,0 +1,41 @@
+"""Test setup: CPU only, float32, and one compiled MJX Fetch env per task per session."""
+
+import os
+
+os.environ["JAX_PLATFORMS"] = "cpu"
+
+import functools  # noqa: E402
+
+import pytest  # noqa: E402
+
+FETCH_TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
+
+
+@functools.lru_cache(maxsize=None)
+def fetch_env(name: str):
+    """One env object per task per session, so jitted functions keyed on it compile once."""
+    import envs
+
+    return envs.make(name)
+
+
+@functools.lru_cache(maxsize=None)
+def reference():
+    """The original's recorded data (``tests/data/fetch_reference.*``)."""
+    from envs.fetch import fidelity
+
+    return fidelity.load_reference()
+
+
+@functools.lru_cache(maxsize=None)
+def fetch_run(name: str):
+    """Every recorded run, a divergence kick and 32 random-action episodes of ``name``, once per session."""
+    from envs.fetch import fidelity
+
+    arrays, meta = reference()
+    return fidelity.run_task(fetch_env(name), arrays, meta, n_random=32)
+
+
+@pytest.fixture(params=FETCH_TASKS)
+def task(request):
+    return request.param

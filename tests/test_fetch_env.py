@@ -1,0 +1,250 @@
+"""The MJX Fetch tasks against the original gymnasium-robotics 1.4.2 envs (recorded reference).
+
+Bounds come from the issue: initial grip within 1 mm, free-space grip paths
+within 5 mm over 50 steps, a scripted push within 2 cm, a scripted grasp that
+lifts in both. Every Fetch function is compiled once per task per session
+(``conftest.fetch_run``).
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from scipy import stats
+
+import envs
+from envs.base import ConfigError
+from envs.fetch import fidelity
+from tests.conftest import FETCH_TASKS, fetch_env, fetch_run, reference
+
+TABLE_TOP = {"FetchReach": 0.4, "FetchPush": 0.4, "FetchSlide": 0.4, "FetchPickAndPlace": 0.4}
+DESIGN_GRIP = {
+    "FetchReach": [1.3418, 0.7491, 0.5347],
+    "FetchPickAndPlace": [1.3418, 0.7491, 0.5347],
+    "FetchPush": [1.3631, 0.7491, 0.4160],
+    "FetchSlide": [1.0133, 0.7492, 0.4155],
+}
+
+
+def _ref(task, key):
+    arrays, _ = reference()
+    return arrays[f"{fidelity.PREFIX[task]}/{key}"]
+
+
+# -- registry and config --------------------------------------------------------------------------
+def test_unknown_env_and_options_are_clear_errors():
+    with pytest.raises(ConfigError, match="unknown environment 'FetchPushh'"):
+        envs.make("FetchPushh")
+    with pytest.raises(ConfigError, match="obj_rnage"):
+        envs.make("FetchPush", obj_rnage=0.1)
+    with pytest.raises(ConfigError, match="'obj_range'"):
+        envs.make("FetchPush", obj_range=-0.1)
+    with pytest.raises(ConfigError, match="timestep=0.004"):
+        envs.make("FetchPush", n_substeps=10)
+    with pytest.raises(ConfigError, match="'cone'"):
+        envs.make("FetchPush", cone="round")
+    with pytest.raises(ConfigError, match="'min_object_gripper_distance'"):
+        envs.make("FetchSlide", min_object_gripper_distance=0.2)
+
+
+def test_default_configs_hold_the_original_constants():
+    _, meta = reference()
+    for task in FETCH_TASKS:
+        cfg = fetch_env(task).config
+        orig = meta["tasks"][fidelity.PREFIX[task]]
+        for key in ("block_gripper", "has_object", "obj_range", "target_range", "target_in_the_air",
+                    "distance_threshold", "gripper_extra_height", "n_substeps", "timestep"):
+            assert np.allclose(getattr(cfg, key), orig[key]), (task, key)
+        assert np.allclose(cfg.target_offset, orig["target_offset"]), task
+        assert cfg.episode_length == 50
+
+
+# -- setup and resets -----------------------------------------------------------------------------
+def test_initial_grip_and_height_match_the_original(task):
+    fm = fetch_env(task).fm
+    assert np.abs(fm.initial_grip - _ref(task, "initial_grip")).max() < 1e-3
+    assert np.abs(fm.initial_grip - DESIGN_GRIP[task]).max() < 1e-3
+    if fetch_env(task).config.has_object:
+        assert abs(fm.height_offset - _ref(task, "height_offset")) < 1e-4
+
+
+def test_reset_distributions_match_the_original(task):
+    env = fetch_env(task)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 2000))
+    goals = np.asarray(states.obs["desired_goal"])
+    ref_goals = _ref(task, "resets/goals")
+    for i in range(3):
+        if np.ptp(ref_goals[:, i]) > 0:
+            assert stats.ks_2samp(goals[:, i], ref_goals[:, i]).pvalue > 1e-3, ("goal", i)
+        else:
+            assert np.allclose(goals[:, i], ref_goals[0, i], atol=1e-4)
+    c, grip = env.config, env.fm.initial_grip
+    lo = grip + np.asarray(c.target_offset) - c.target_range
+    hi = grip + np.asarray(c.target_offset) + c.target_range
+    assert np.all(goals[:, :2] >= lo[:2] - 1e-6) and np.all(goals[:, :2] <= hi[:2] + 1e-6)
+    if c.has_object:
+        obj = np.asarray(states.obs["observation"][:, 3:5])
+        ref_obj = _ref(task, "resets/objects")
+        for i in range(2):
+            assert stats.ks_2samp(obj[:, i], ref_obj[:, i]).pvalue > 1e-3, ("object", i)
+        d = np.linalg.norm(obj - grip[:2], axis=1)
+        assert d.min() >= 0.1 - 1e-6
+        assert np.abs(obj - grip[:2]).max() <= c.obj_range + 1e-6
+        # objects rest on the table at the setup height
+        assert np.allclose(states.obs["observation"][:, 5], env.fm.height_offset, atol=1e-6)
+    if c.target_in_the_air and c.has_object:
+        in_air = goals[:, 2] > env.fm.height_offset + 1e-6
+        # half the goals in the air: binomial(2000, 0.5) has sd 22, so 4.5 sd is +-100
+        assert abs(in_air.sum() - 1000) < 100
+        assert goals[:, 2].max() <= env.fm.height_offset + 0.45 + 1e-6
+        ref_air = ref_goals[:, 2] > ref_goals[:, 2].min() + 1e-6
+        assert stats.ks_2samp(goals[in_air, 2], ref_goals[ref_air, 2]).pvalue > 1e-3
+    # every reset draws a fresh object and goal
+    assert len(np.unique(goals[:, 0])) == 2000
+
+
+def test_reset_observation_equals_a_forward_pass(task):
+    """reset_to builds its observation analytically; a full MuJoCo forward pass must agree."""
+    env = fetch_env(task)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    d = mujoco.MjData(env.fm.mj_model)
+    d.qpos[:] = np.asarray(state.pipeline_state.qpos)
+    d.qvel[:] = np.asarray(state.pipeline_state.qvel)
+    mujoco.mj_forward(env.fm.mj_model, d)
+    obs = np.asarray(state.obs["observation"])
+    assert np.allclose(obs[0:3], d.site_xpos[env.fm.grip_site], atol=1e-5)
+    if env.config.has_object:
+        assert np.allclose(obs[3:6], d.site_xpos[env.fm.object_site], atol=1e-5)
+        assert np.allclose(obs[6:9], d.site_xpos[env.fm.object_site] - d.site_xpos[env.fm.grip_site], atol=1e-5)
+
+
+# -- observation layout ---------------------------------------------------------------------------
+def test_observation_slices_mean_what_the_original_means(task):
+    """Replays the original's obs-layout run (object tossed and tumbling) and checks every slice."""
+    env = fetch_env(task)
+    ours = fetch_run(task)["sequences"]["obs_layout"]["obs"][:6]
+    ref = lambda k: _ref(task, f"obs_layout/{k}")
+    tol = 2e-3  # PickAndPlace positions are one substep stale in both; paths agree to ~1 mm
+    assert np.abs(ours[:, 0:3] - ref("grip_xpos")).max() < tol
+    assert np.abs(ours[:, 0:3] - ref("obs")[:, 0:3]).max() < tol
+    if env.config.has_object:
+        fingers, fvel, gvel = slice(9, 11), slice(23, 25), slice(20, 23)
+        assert np.abs(ours[:, 3:6] - ref("object_xpos")).max() < tol
+        assert np.allclose(ours[:, 6:9], ours[:, 3:6] - ours[:, 0:3], atol=1e-6)
+        assert np.abs(ours[:, 11:14] - ref("object_euler")).max() < 0.05
+        assert np.abs(ours[:, 14:17] - (ref("object_velp") - ref("grip_velp"))).max() < tol
+        assert np.abs(ours[:, 17:20] - ref("object_velr")).max() < 0.02
+        # the tossed object really moves, so the velocity checks above are not on zeros
+        assert np.abs(ref("object_velr")).max() > 0.05 and np.abs(ref("object_velp")).max() > 0.01
+    else:
+        fingers, fvel, gvel = slice(3, 5), slice(8, 10), slice(5, 8)
+    assert np.abs(ours[:, fingers] - ref("finger_qpos")).max() < 1e-3
+    assert np.abs(ours[:, gvel] - ref("grip_velp")).max() < tol
+    assert np.abs(ours[:, fvel] - ref("finger_qvel")).max() < 1e-3
+
+
+@pytest.mark.parametrize("task", ["FetchReach", "FetchPush"])
+def test_velocities_are_site_velocities_times_dt(task):
+    """On our own states, velocity slices equal MuJoCo's site velocities (mj_objectVelocity) x 0.04."""
+    env = fetch_env(task)
+    run = fetch_run(task)["random"]
+    m, d = env.fm.mj_model, mujoco.MjData(env.fm.mj_model)
+    for t in (5, 30, 50):
+        d.qpos[:], d.qvel[:] = run["qpos"][0, t], run["qvel"][0, t]
+        mujoco.mj_forward(m, d)
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, env.fm.grip_site, vel, 0)
+        obs = run["obs"][0, t]
+        gvel = slice(20, 23) if env.config.has_object else slice(5, 8)
+        assert np.allclose(obs[gvel], vel[3:] * 0.04, atol=1e-5)
+        assert np.allclose(obs[0:3], d.site_xpos[env.fm.grip_site], atol=1e-5)
+        if env.config.has_object:
+            ovel = np.zeros(6)
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, env.fm.object_site, ovel, 0)
+            assert np.allclose(obs[14:17], (ovel[3:] - vel[3:]) * 0.04, atol=1e-5)
+            assert np.allclose(obs[17:20], ovel[:3] * 0.04, atol=1e-5)
+
+
+# -- control fidelity -----------------------------------------------------------------------------
+def test_free_space_grip_paths_follow_the_original(task):
+    env = fetch_env(task)
+    arrays, _ = reference()
+    dev = fidelity.compare(env, arrays, fetch_run(task))
+    free = [n for n in dev if n.startswith("free_")]
+    assert len(free) >= 2
+    for name in free:
+        assert dev[name]["grip_max"] <= 5e-3, (name, dev[name])
+        assert dev[name]["finger_max"] <= 2e-3, (name, dev[name])
+
+
+def test_gripper_opens_and_closes_like_the_original():
+    env = fetch_env("FetchPickAndPlace")
+    ours = fetch_run("FetchPickAndPlace")["sequences"]["free_gripper"]["obs"][:, 9:11]
+    ref = _ref("FetchPickAndPlace", "free_gripper/obs")[:, 9:11]
+    assert ours[15].min() > 0.045 and ref[15].min() > 0.045  # open after 15 steps of +1
+    assert ours[30].max() < 0.005 and ref[30].max() < 0.005  # closed after 15 steps of -1
+    assert np.abs(ours - ref).max() < 2e-3
+    assert env.fm.finger_act.size == 2
+
+
+def test_scripted_push_moves_the_object_where_the_original_does():
+    arrays, _ = reference()
+    dev = fidelity.compare(fetch_env("FetchPush"), arrays, fetch_run("FetchPush"))["push"]
+    assert dev["object_moved_ref"] > 0.05 and dev["object_moved"] > 0.05
+    assert dev["object_final"] <= 0.02, dev
+
+
+def test_scripted_grasp_lifts_the_object_in_both():
+    arrays, _ = reference()
+    dev = fidelity.compare(fetch_env("FetchPickAndPlace"), arrays, fetch_run("FetchPickAndPlace"))["grasp"]
+    assert dev["lift_ref"] > 0.05 and dev["lift"] > 0.05, dev
+    assert dev["object_final"] <= 0.02, dev
+
+
+def test_slide_strike_sends_the_puck_sliding_as_in_the_original():
+    arrays, _ = reference()
+    dev = fidelity.compare(fetch_env("FetchSlide"), arrays, fetch_run("FetchSlide"))["strike"]
+    assert dev["object_moved_ref"] > 0.2 and dev["object_moved"] > 0.2
+    assert dev["object_final"] <= 0.1 * dev["object_moved_ref"], dev
+
+
+# -- stability ------------------------------------------------------------------------------------
+def test_random_actions_stay_physical(task):
+    env = fetch_env(task)
+    run = fetch_run(task)["random"]
+    obs, qpos = run["obs"], run["qpos"]
+    assert np.isfinite(obs).all() and np.isfinite(qpos).all()
+    assert run["diverged"].sum() == 0
+    fingers = qpos[..., env.fm.finger_qpos_adr]
+    assert fingers.min() > -2e-3 and fingers.max() < 0.05 + 5e-3
+    if env.config.has_object:
+        obj = obs[..., 3:6]
+        table = env.fm.mj_model.geom("table0")
+        centre = env.fm.mj_model.body("table0").pos
+        over = np.all(np.abs(obj[..., :2] - centre[:2]) < table.size[:2] - 0.03, axis=-1)
+        # never through the table: over the table the object rests on or above its top
+        assert obj[..., 2][over].min() > TABLE_TOP[task] + 0.015
+        assert obj[..., 2].min() > 0.0
+
+
+def test_divergence_is_detected_and_reset():
+    for task in ("FetchPush", "FetchReach"):
+        env = fetch_env(task)
+        kick = fetch_run(task)["sequences"]["kick"]
+        assert kick["diverged"][0] == 1.0
+        assert np.isfinite(kick["obs"]).all()
+        arm = slice(0, env.fm.finger_qpos_adr[0])
+        assert np.allclose(kick["qpos"][1][arm], env.fm.qpos0[arm], atol=1e-6)
+        assert kick["diverged"][1:].sum() == 0
+
+
+def test_vmap_any_batch_and_point_env():
+    env = envs.make("PointReach")
+    for n in (1, 7):
+        s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+        s = jax.vmap(env.step)(s, jnp.ones((n, 2)))
+        assert s.obs["observation"].shape == (n, 4) and s.reward.shape == (n,)
+    r = env.compute_reward(jnp.zeros((3, 5, 2)), jnp.full((3, 5, 2), 0.05))
+    assert r.shape == (3, 5) and np.all(r == 0)
+    assert np.all(env.compute_reward(jnp.zeros(2), jnp.ones(2)) == -1)
