@@ -18,8 +18,9 @@ Full buffer (``phes_jax.replay``; ``phes/b`` is PHES with sum-tree fan-out b):
   indices, per gradient step;
 * ``ddpg/update``: one ``phes_jax.ddpg`` update of the 3 x 256 MLP actor and
   critic (both Adam steps) at the same batch;
-* ``train/her``, ``train/phes/b``, ``train/phes/b/cycle``: one whole gradient
-  step (sample + DDPG update + priority update with the update's |TD|);
+* ``train/her``, ``train/phes``, ``train/phes/cycle``: one whole gradient
+  step (sample + DDPG update + priority update with the update's |TD|; PHES
+  with the default fan-out);
 * ``add/her``, ``add/phes/max``, ``add/phes/td``: one add of E episodes
   (``td``: insertion priorities from the critic's ``td_error`` on the
   E x T x 5 new transitions);
@@ -36,6 +37,10 @@ write B priorities):
 
 flashbax is not a candidate: it is not a dependency, and its prioritised
 buffer holds raw transitions, not the k + 1 relabelled transitions per step.
+
+The JSON is rewritten after every capacity and batch, so a run cut short keeps
+what it measured; ``--capacities / --batches / --branchings / --tag`` split a
+run over several calls.
 
     python -m experiments.bench_replay --out experiments/results   # GPU
     python -m experiments.bench_replay --small --out /tmp          # CPU check (< 1 min)
@@ -203,8 +208,10 @@ def bench_samplers(bench: Bench, leaves: jax.Array, branchings, keys, capacity: 
         bench.run(f"sampler/tree/{b}/update", write(partial(sampler.set_leaves, layout)), (), tree, keys, **at)
 
 
-def bench_buffers(bench, agent, her_buf, phes_bufs, her_state, phes_state, trees, keys, cycle_steps, capacity, batch):
-    """Uniform HER, PHES per fan-out, the DDPG step and whole gradient steps (cycles of ``cycle_steps``)."""
+def bench_buffers(
+    bench, agent, her_buf, phes_bufs, her_state, phes_state, trees, keys, cycle_steps, train_branching, capacity, batch
+):
+    """Uniform HER, PHES per fan-out, the DDPG step, and whole gradient steps (PHES with ``train_branching``)."""
     at = dict(capacity=capacity, batch=batch, per=len(keys))
     cycle_keys = keys[: len(keys) // cycle_steps]
     zero = jnp.zeros((), jnp.float32)
@@ -275,22 +282,55 @@ def bench_buffers(bench, agent, her_buf, phes_bufs, her_state, phes_state, trees
         bench.run(f"phes/{b}/update", update, base, tree_carry, keys, **at)
         bench.run(f"phes/{b}/sample+update", sample_update, base, tree_carry, keys, **at)
         bench.run(f"phes/{b}/cycle", cycle, base, tree_carry, cycle_keys, **at)
-        bench.run(f"train/phes/{b}", train, base, (agent_state, tree_carry), keys, **at)
-        bench.run(f"train/phes/{b}/cycle", train_cycle, base, (agent_state, tree_carry), cycle_keys, **at)
+        if b == train_branching:
+            bench.run("train/phes", train, base, (agent_state, tree_carry), keys, **at)
+            bench.run("train/phes/cycle", train_cycle, base, (agent_state, tree_carry), cycle_keys, **at)
+
+
+def ints(text: str) -> tuple[int, ...]:
+    return tuple(int(float(x)) for x in text.split(","))
+
+
+def summarize(rows: list[dict], capacities, batches, branchings) -> list[dict]:
+    """PHES costs against the targets, for every measured capacity, batch and fan-out."""
+    us = {(r["capacity"], r["batch"], r["name"]): r["us"] for r in rows}
+    targets = []
+    for capacity in capacities:
+        for batch in batches:
+            if (capacity, batch, "ddpg/update") not in us:
+                continue
+            for b in branchings:
+                for variant, train in (("sample+update", "train/phes"), ("cycle", "train/phes/cycle")):
+                    phes = us[(capacity, batch, f"phes/{b}/{variant}")]
+                    train_phes = us.get((capacity, batch, train)) if b == branchings[0] else None
+                    targets.append({
+                        "capacity": capacity, "batch": batch, "branching": b, "variant": variant, "us": phes,
+                        "fraction_of_ddpg": phes / us[(capacity, batch, "ddpg/update")],
+                        "ratio_to_uniform": phes / us[(capacity, batch, "her/sample")],
+                        "train_step_overhead": None if train_phes is None
+                        else train_phes / us[(capacity, batch, "train/her")] - 1.0,
+                    })
+    return targets
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="CPU-sized check: one small capacity and batch, few steps")
-    p.add_argument("--out", type=Path, required=True, help="folder for bench_replay.json (bench_replay_small.json)")
+    p.add_argument("--out", type=Path, required=True, help="folder for bench_replay[_TAG].json (_small with --small)")
     p.add_argument("--env", help="env whose sizes and compute_reward are used (FetchPush; --small: PointReach)")
+    p.add_argument("--capacities", type=ints, help="stored steps, comma-separated (default 1e5,1e6,5e6)")
+    p.add_argument("--batches", type=ints, help="batch sizes, comma-separated (default 256,4096)")
+    p.add_argument("--branchings", type=ints, help="sum-tree fan-outs, comma-separated (default 2,8,32,128,256)")
+    p.add_argument("--tag", help="suffix of the output file name (for runs split over several calls)")
     args = p.parse_args(argv)
     start = time.perf_counter()
 
     small = args.small
-    capacities = (20_000,) if small else (100_000, 1_000_000, 5_000_000)
-    batches = (256,) if small else (256, 4096)
-    branchings = (32,) if small else (2, 8, 32, 128)
+    default_b = replay.ReplayConfig().tree_branching
+    capacities = args.capacities or ((20_000,) if small else (100_000, 1_000_000, 5_000_000))
+    batches = args.batches or ((256,) if small else (256, 4096))
+    # The default fan-out first: its fill provides the leaves of every tree, and it runs the whole gradient steps.
+    branchings = tuple(dict.fromkeys((default_b,) + (args.branchings or (() if small else (2, 8, 32, 128, 256)))))
     cycle_steps = 8 if small else 40  # gradient steps per cycle (baselines: 40)
     steps, repeats = (cycle_steps, 2) if small else (4 * cycle_steps, 7)
     add_episodes, adds_per_call = (8, 4) if small else (64, 10)
@@ -300,13 +340,44 @@ def main(argv: list[str] | None = None) -> None:
     sizes = dict(obs_size=env.observation_size, goal_size=env.goal_size, action_size=env.action_size)
     nets = networks.make_networks(networks.NetworkConfig(), obs_tokens=(Token("obs", 0, sizes["obs_size"]),), **sizes)
     agent = ddpg.make_agent(ddpg.DDPGConfig(), nets, **sizes)
-    default_b = replay.ReplayConfig().tree_branching
 
     def make(kind: str, capacity: int, branching: int = default_b, insert: str = "td") -> replay.Buffer:
         cfg = replay.ReplayConfig(kind=kind, k=K, capacity=capacity, insert_priority=insert, tree_branching=branching)
         return replay.make_buffer(cfg, episode_length=horizon, compute_reward=env.compute_reward, **sizes)
 
+    name = "bench_replay" + ("_small" if small else "") + (f"_{args.tag}" if args.tag else "")
+    path = args.out / f"{name}.json"
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = {
+        "benchmark": "bench_replay",
+        "device_kind": jax.devices()[0].device_kind,
+        "platform": jax.devices()[0].platform,
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "small": small,
+        "env": env_name,
+        "sizes": {**sizes, "episode_length": horizon, "k": K},
+        "capacities": capacities,
+        "batches": batches,
+        "branchings": branchings,
+        "default_branching": default_b,
+        "steps_per_call": steps,
+        "repeats": repeats,
+        "updates_per_cycle": cycle_steps,
+        "add_episodes": add_episodes,
+        "targets_definition": {
+            "fraction_of_ddpg": f"PHES us / ddpg/update us, target <= {TARGET_DDPG_FRACTION}",
+            "ratio_to_uniform": f"PHES us / her/sample us, target <= {TARGET_UNIFORM_RATIO}",
+            "train_step_overhead": "train/phes(/cycle) / train/her - 1: a whole gradient step, default fan-out",
+        },
+    }
     bench = Bench(steps, repeats)
+
+    def write() -> None:
+        result.update(wall_s=time.perf_counter() - start, results=bench.rows,
+                      targets=summarize(bench.rows, capacities, batches, branchings))
+        path.write_text(json.dumps(result, indent=2))
+
     for capacity in capacities:
         her_buf = make("her", capacity)
         phes_bufs = {b: make("phes", capacity, b) for b in branchings}
@@ -318,78 +389,43 @@ def main(argv: list[str] | None = None) -> None:
         for batch in batches:
             keys = jax.random.split(jax.random.key(1), steps)
             bench_buffers(
-                bench, agent, her_buf, phes_bufs, her_state, phes_state, trees, keys, cycle_steps, capacity, batch
+                bench, agent, her_buf, phes_bufs, her_state, phes_state, trees, keys, cycle_steps, default_b,
+                capacity, batch,
             )
             bench_samplers(bench, leaves, branchings, keys, capacity, batch)
+            write()
 
         agent_state = jax.jit(agent.init)(jax.random.key(2), ddpg.DDPGHParams())
         add_keys = jax.random.split(jax.random.key(4), adds_per_call)
         episodes = synthetic_episodes(0.5, add_episodes, sizes, horizon)
         phes_filled = phes_state.replace(tree=trees[default_b])
-        for name, buf, priority_fn, state in (
+        for add_name, buf, priority_fn, state in (
             ("add/her", her_buf, None, her_state),
             ("add/phes/max", make("phes", capacity, insert="max"), None, phes_filled),
             ("add/phes/td", phes_bufs[default_b], lambda tr: agent.td_error(agent_state, tr), phes_filled),
         ):
             body = lambda ep, s, k, buf=buf, fn=priority_fn: buf.add(s, ep, fn, k)
-            bench.run(name, body, episodes, state, add_keys, capacity=capacity, batch=0, per=adds_per_call)
+            bench.run(add_name, body, episodes, state, add_keys, capacity=capacity, batch=0, per=adds_per_call)
         del her_state, phes_state, phes_filled, trees, leaves
+        write()
 
     us = {(r["capacity"], r["batch"], r["name"]): r["us"] for r in bench.rows}
-    targets = []
-    for capacity in capacities:
-        for batch in batches:
-            for b in branchings:
-                for variant, train in (("sample+update", f"train/phes/{b}"), ("cycle", f"train/phes/{b}/cycle")):
-                    phes = us[(capacity, batch, f"phes/{b}/{variant}")]
-                    targets.append({
-                        "capacity": capacity, "batch": batch, "branching": b, "variant": variant, "us": phes,
-                        "fraction_of_ddpg": phes / us[(capacity, batch, "ddpg/update")],
-                        "ratio_to_uniform": phes / us[(capacity, batch, "her/sample")],
-                        "train_step_overhead": us[(capacity, batch, train)] / us[(capacity, batch, "train/her")] - 1.0,
-                    })
-    result = {
-        "benchmark": "bench_replay",
-        "device_kind": jax.devices()[0].device_kind,
-        "platform": jax.devices()[0].platform,
-        "jax": jax.__version__,
-        "python": platform.python_version(),
-        "small": small,
-        "env": env_name,
-        "sizes": {**sizes, "episode_length": horizon, "k": K},
-        "steps_per_call": steps,
-        "repeats": repeats,
-        "add_episodes": add_episodes,
-        "updates_per_cycle": cycle_steps,
-        "default_branching": default_b,
-        "targets_definition": {
-            "fraction_of_ddpg": f"PHES us / ddpg/update us, target <= {TARGET_DDPG_FRACTION}",
-            "ratio_to_uniform": f"PHES us / her/sample us, target <= {TARGET_UNIFORM_RATIO}",
-            "train_step_overhead": "train/phes / train/her - 1 (whole gradient step)",
-        },
-        "wall_s": time.perf_counter() - start,
-        "results": bench.rows,
-        "targets": targets,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / ("bench_replay_small.json" if small else "bench_replay.json")
-    path.write_text(json.dumps(result, indent=2))
-
     print(f"\n{result['device_kind']} ({result['platform']}), jax {result['jax']}, {env_name} sizes, "
           f"us per gradient step (adds: us per add of {add_episodes} episodes)")
     names = list(dict.fromkeys(r["name"] for r in bench.rows))
     for capacity in capacities:
         cols = list(batches) + [0]
         print(f"\ncapacity {capacity:,d}  " + "".join(f"{'B=' + str(b) if b else 'add':>10s}" for b in cols))
-        for name in names:
-            cells = [us.get((capacity, b, name)) for b in cols]
-            print(f"  {name:26s}" + "".join(f"{c:10.1f}" if c is not None else f"{'':10s}" for c in cells))
+        for row_name in names:
+            cells = [us.get((capacity, b, row_name)) for b in cols]
+            print(f"  {row_name:26s}" + "".join(f"{c:10.1f}" if c is not None else f"{'':10s}" for c in cells))
     print(f"\ntargets: PHES <= {TARGET_DDPG_FRACTION:.0%} of a DDPG step and <= {TARGET_UNIFORM_RATIO:.0f}x uniform")
     print(f"{'capacity':>10s} {'batch':>6s} {'b':>4s} {'variant':>14s} {'us':>9s} {'/ddpg':>7s} {'/uniform':>9s} "
           f"{'step overhead':>14s}")
-    for t in targets:
+    for t in result["targets"]:
+        overhead = "" if t["train_step_overhead"] is None else f"{t['train_step_overhead']:.1%}"
         print(f"{t['capacity']:>10,d} {t['batch']:6d} {t['branching']:4d} {t['variant']:>14s} {t['us']:9.1f} "
-              f"{t['fraction_of_ddpg']:7.2f} {t['ratio_to_uniform']:9.2f} {t['train_step_overhead']:14.1%}")
+              f"{t['fraction_of_ddpg']:7.2f} {t['ratio_to_uniform']:9.2f} {overhead:>14s}")
     print(f"wrote {path} ({result['wall_s']:.0f} s)")
 
 

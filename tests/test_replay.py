@@ -245,7 +245,7 @@ def with_priorities(buf, state, seed=1):
     return jitted(buf).update(state, jnp.arange(WRITTEN), jnp.asarray(td)), td.astype(np.float64)
 
 
-@pytest.mark.parametrize("branching", [2, 4, 32])
+@pytest.mark.parametrize("branching", [pytest.param(2, marks=pytest.mark.slow), 4, 32])
 def test_sampling_frequencies_match_p_alpha(branching):
     alpha, eps = 0.7, 1e-3
     buf = phes_buffer(branching)
@@ -401,6 +401,7 @@ def test_tree_levels_are_exact_after_block_and_leaf_writes():
 # ---------------------------------------------------------------- vmap, jit, donation
 
 
+@pytest.mark.slow
 def test_vmap_over_three_seeds_gives_independent_buffers():
     buf = phes_td_buffer()
     rngs = jax.random.split(jax.random.key(0), 4)

@@ -53,7 +53,7 @@ class ReplayConfig:
     k: int = 4
     capacity: int = 1_000_000
     insert_priority: str = "td"
-    tree_branching: int = 32
+    tree_branching: int = 128
 
     def validate(self) -> None:
         """Raises ``ReplayConfigError`` naming the first invalid field."""

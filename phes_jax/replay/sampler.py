@@ -21,12 +21,13 @@ because every stored node is the sum of its row.
 Float32 drift. Internal nodes are never updated by adding deltas: every write
 recomputes the touched ancestors from their rows (``_propagate``), so each
 node always equals the float32 sum of its children and no error accumulates
-over any number of updates. The pick ``c = #{j: prefix_j <= u}`` only lands on
-a child with ``prefix_c > prefix_{c-1}``, i.e. a positive child, and when
-rounding puts ``u`` at or above the row sum, ``c`` is clamped to the last
-positive child of the row. A positive node always has a positive child (a
-float32 sum of non-negative numbers is zero only if they all are), so no
-zero-priority or padding leaf is ever drawn from a tree with a positive total.
+over any number of updates. The pick ``c = #{j: prefix_j <= u}`` lands on a
+positive child unless rounding interferes (``u`` rounding up to the row sum,
+or prefix sums that are not monotone because the backend sums them in a tree
+order); then the last positive child of the row is taken. A positive node
+always has a positive child (a float32 sum of non-negative numbers is zero only
+if they all are), so no zero-priority or padding leaf is ever drawn from a
+tree with a positive total.
 """
 
 from __future__ import annotations
@@ -164,12 +165,20 @@ def set_blocks(layout: TreeLayout, tree: TreeState, start: jax.Array, value: jax
 
 
 def _pick(row: jax.Array, u: jax.Array) -> jax.Array:
-    """Child ``c`` of each row ``[M, b]`` with probability ``row_c / sum(row)``, from uniforms ``u [M]``."""
+    """Child ``c`` of each row ``[M, b]`` with probability ``row_c / sum(row)``, from uniforms ``u [M]``.
+
+    A zero child is never returned for a row with a positive entry: should
+    rounding select one (``u * sum`` rounding up to the sum, or prefix sums
+    computed in an order that makes them non-monotone), the last positive
+    child is taken instead.
+    """
+    b = row.shape[-1]
     prefix = jnp.cumsum(row, axis=-1)
     target = u * prefix[:, -1]
-    c = jnp.sum(prefix <= target[:, None], axis=-1)
-    last_positive = jnp.max(jnp.where(row > 0, jnp.arange(row.shape[-1]), 0), axis=-1)
-    return jnp.minimum(c, last_positive)
+    c = jnp.minimum(jnp.sum(prefix <= target[:, None], axis=-1), b - 1)
+    chosen = jnp.take_along_axis(row, c[:, None], axis=-1)[:, 0]
+    last_positive = jnp.max(jnp.where(row > 0, jnp.arange(b), 0), axis=-1)
+    return jnp.where(chosen > 0, c, last_positive)
 
 
 def sample(layout: TreeLayout, tree: TreeState, rng: jax.Array, num: int) -> tuple[jax.Array, jax.Array]:
