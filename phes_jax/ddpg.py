@@ -197,11 +197,13 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
         hparams = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hparams)
         actor_params, critic_params = init_params(networks, rng)
         online = Params(actor_params, critic_params)
+        # No two leaves of the state may share a buffer (callers donate the state to jitted
+        # steps), hence the copies of the online parameters and of the learning rates.
         return AgentState(
             online=online,
-            target=online,
-            actor_opt=_with_lr(_adam.init(actor_params), hparams.actor_lr),
-            critic_opt=_with_lr(_adam.init(critic_params), hparams.critic_lr),
+            target=jax.tree.map(jnp.copy, online),
+            actor_opt=_with_lr(_adam.init(actor_params), jnp.copy(hparams.actor_lr)),
+            critic_opt=_with_lr(_adam.init(critic_params), jnp.copy(hparams.critic_lr)),
             obs_norm=normalizer.init(obs_size),
             goal_norm=normalizer.init(goal_size),
             hparams=hparams,
@@ -239,15 +241,18 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
         y = td_target(state, batch, goal, next_obs)
 
         def critic_loss(critic_params):
-            q = critic.apply(critic_params, obs, goal, batch.action)
-            return jnp.mean(batch.weight * jnp.square(y - q)), q
+            features = critic.apply(critic_params, obs, goal, method="features")
+            q = critic.apply(critic_params, features, batch.action, method="value")
+            return jnp.mean(batch.weight * jnp.square(y - q)), (q, features)
+
+        # The critic's action-independent features are shared by Q(s, a) and Q(s, pi(s)).
+        (c_loss, (q, features)), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.online.critic)
 
         def actor_loss(actor_params):
             pi = actor.apply(actor_params, obs, goal)
-            q_pi = critic.apply(state.online.critic, obs, goal, pi)
+            q_pi = critic.apply(state.online.critic, features, pi, method="value")
             return -jnp.mean(q_pi) + hp.action_l2 * jnp.mean(jnp.square(pi)), q_pi
 
-        (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.online.critic)
         (a_loss, q_pi), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(state.online.actor)
         c_updates, critic_opt = _adam.update(
             c_grads, _with_lr(state.critic_opt, hp.critic_lr), state.online.critic

@@ -34,7 +34,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import block_diag
 
 from envs.base import Token, check_tokens, require
 
@@ -109,8 +108,10 @@ class MLP(nn.Module):
 class StateTokens(nn.Module):
     """One token per observation slice: a linear embedding of the slice plus a type embedding.
 
-    The per-slice kernels are assembled into one block-diagonal matrix so the
-    embedding of all tokens is a single matmul.
+    Row ``k`` of the ``kernel`` ``[obs_size, embed_dim]`` embeds observation entry
+    ``k``, so token ``i`` is ``obs[start_i:stop_i] @ kernel[start_i:stop_i] + type[i]``,
+    an independent linear map of its own slice. All tokens come from a single
+    matmul with the block-diagonal matrix that masks the kernel.
     """
 
     tokens: tuple[Token, ...]
@@ -119,10 +120,21 @@ class StateTokens(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         """``[..., obs_size] -> [..., n_tokens, embed_dim]``."""
-        kernels = [self.param(t.name, _xavier, (t.stop - t.start, self.embed_dim)) for t in self.tokens]
-        types = self.param("type", _type_init, (len(self.tokens), self.embed_dim))
-        x = obs @ block_diag(*kernels)
-        return x.reshape(*obs.shape[:-1], len(self.tokens), self.embed_dim) + types
+        n, size = len(self.tokens), self.tokens[-1].stop
+        member = np.zeros((size, n, 1), np.float32)  # member[k, i] = 1 if entry k belongs to token i
+        for i, t in enumerate(self.tokens):
+            member[t.start : t.stop, i] = 1.0
+        # Xavier-uniform with each token's own fan-in, as a per-token Dense would have.
+        fan_in = np.concatenate([np.full(t.stop - t.start, t.stop - t.start) for t in self.tokens])[:, None]
+        limit = np.sqrt(6.0 / (fan_in + self.embed_dim)).astype(np.float32)
+
+        def init(key, shape):
+            return limit * jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
+
+        kernel = self.param("kernel", init, (size, self.embed_dim))
+        types = self.param("type", _type_init, (n, self.embed_dim))
+        x = obs @ (member * kernel[:, None, :]).reshape(size, n * self.embed_dim)
+        return x.reshape(*obs.shape[:-1], n, self.embed_dim) + types
 
 
 class GoalTokens(nn.Module):
@@ -213,7 +225,8 @@ class ConcatActor(nn.Module):
     def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
         """``[..., obs_size], [..., goal_size] -> [..., action_size]`` in ``[-1, 1]``."""
         cfg = self.config
-        return jnp.tanh(MLP((cfg.hidden,) * cfg.layers + (self.action_size,))(jnp.concatenate([obs, goal], -1)))
+        mlp = MLP((cfg.hidden,) * cfg.layers + (self.action_size,), name="mlp")
+        return jnp.tanh(mlp(jnp.concatenate([obs, goal], -1)))
 
 
 class ConcatCritic(nn.Module):
@@ -221,11 +234,20 @@ class ConcatCritic(nn.Module):
 
     config: NetworkConfig
 
-    @nn.compact
+    def setup(self):
+        self.mlp = MLP((self.config.hidden,) * self.config.layers + (1,))
+
+    def features(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """The action-independent part of the input: ``[obs, goal]``."""
+        return jnp.concatenate([obs, goal], -1)
+
+    def value(self, features: jax.Array, action: jax.Array) -> jax.Array:
+        """``q [...]`` from ``features(obs, goal)`` and ``action [..., action_size]``."""
+        return self.mlp(jnp.concatenate([features, action], -1))[..., 0]
+
     def __call__(self, obs: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
         """``[..., obs_size], [..., goal_size], [..., action_size] -> q [...]``."""
-        cfg = self.config
-        return MLP((cfg.hidden,) * cfg.layers + (1,))(jnp.concatenate([obs, goal, action], -1))[..., 0]
+        return self.value(self.features(obs, goal), action)
 
 
 class AttentionActor(nn.Module):
@@ -252,13 +274,22 @@ class AttentionCritic(nn.Module):
     obs_tokens: tuple[Token, ...]
     goal_size: int
 
-    @nn.compact
+    def setup(self):
+        cfg = self.config
+        self.fusion = CrossAttentionFusion(cfg, self.obs_tokens, self.goal_size)
+        self.head = MLP((cfg.hidden,) * cfg.layers + (1,))
+
+    def features(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """The action-independent part: ``[fusion(obs, goal), obs]``."""
+        return jnp.concatenate([self.fusion(obs, goal), obs], -1)
+
+    def value(self, features: jax.Array, action: jax.Array) -> jax.Array:
+        """``q [...]`` from ``features(obs, goal)`` and ``action [..., action_size]``."""
+        return self.head(jnp.concatenate([features, action], -1))[..., 0]
+
     def __call__(self, obs: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
         """``[..., obs_size], [..., goal_size], [..., action_size] -> q [...]``."""
-        cfg = self.config
-        fused = CrossAttentionFusion(cfg, self.obs_tokens, self.goal_size, name="fusion")(obs, goal)
-        head = MLP((cfg.hidden,) * cfg.layers + (1,), name="head")
-        return head(jnp.concatenate([fused, obs, action], -1))[..., 0]
+        return self.value(self.features(obs, goal), action)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,7 +298,10 @@ class Networks:
 
     Attributes:
       actor: ``actor.apply(params, obs_n, goal_n) -> action [..., action_size]``.
-      critic: ``critic.apply(params, obs_n, goal_n, action) -> q [...]``.
+      critic: ``critic.apply(params, obs_n, goal_n, action) -> q [...]``; also in two parts,
+        ``critic.apply(params, obs_n, goal_n, method="features") -> features`` and
+        ``critic.apply(params, features, action, method="value") -> q``: the action joins
+        after the features, so one pass of the features serves ``Q(s, a)`` and ``Q(s, pi(s))``.
       config: the validated ``NetworkConfig``.
       obs_size, goal_size, action_size: input / output sizes the modules were built for.
     """
@@ -383,8 +417,6 @@ def size_matched(
             f"reference ({target}); reduce embed_dim, ff_dim or attn_layers"
         )
     width = (-b + np.sqrt(b * b - 4 * a * (c - target))) / (2 * a)
-    candidates = {max(8, 8 * int(width // 8)), 8 * int(width // 8) + 8}
-    return min(
-        (dataclasses.replace(config, hidden=w) for w in sorted(candidates)),
-        key=lambda cfg: abs(count(cfg) - target),
-    )
+    low = max(8, 8 * int(width // 8))
+    best = min((low, low + 8), key=lambda w: abs(a * w * w + b * w + c - target))
+    return dataclasses.replace(config, hidden=best)

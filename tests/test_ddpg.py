@@ -30,6 +30,11 @@ def _jit(name, config=MLP):
     return jax.jit(getattr(_agent(config), name))
 
 
+def _init_key(seed):
+    """An rbg key for parameter initialisation: it compiles several times faster than threefry on the CPU."""
+    return jax.random.key(seed, impl="rbg")
+
+
 def _batch(seed, n=8, reward=None, weight=None):
     k = jax.random.split(jax.random.key(seed), 5)
     return Transition(
@@ -51,10 +56,10 @@ REWARDS = [-5.0, 3.0, -1.0, 0.0, -0.5, -1.5, -0.25, -1.9]
 def _state(hparams=HP, distinct_target=True):
     """An agent state with fitted normalisers and (optionally) targets that differ from the online nets."""
     agent = _agent()
-    state = agent.init(jax.random.key(0), hparams)
+    state = _jit("init")(_init_key(0), hparams)
     state = agent.update_normalizer(state, _batch(100, n=64))
     if distinct_target:
-        other = agent.init(jax.random.key(1), hparams)
+        other = _jit("init")(_init_key(1), hparams)
         state = state.replace(target=other.online)
     return state
 
@@ -65,7 +70,7 @@ def _np(tree):
 
 def _mlp(params, x):
     """Baselines MLP forward pass in numpy."""
-    layers = params["params"]["MLP_0"]
+    layers = params["params"]["mlp"]
     n = len(layers)
     for i in range(n):
         x = x @ layers[f"Dense_{i}"]["kernel"] + layers[f"Dense_{i}"]["bias"]
@@ -202,7 +207,7 @@ def test_polyak_update_matches_the_formula():
 
 def test_update_normalizer_uses_obs_and_goal_clipped():
     agent = _agent()
-    state = agent.init(jax.random.key(0), HP)
+    state = _jit("init")(_init_key(0), HP)
     batch = _batch(3, n=32)
     batch = batch.replace(obs=batch.obs.at[0, 1].set(1e4))
     new = agent.update_normalizer(state, batch)
@@ -241,8 +246,8 @@ def test_hparams_are_traced_and_vmapped_per_seed():
     agent = _agent()
     hp = jax.tree.map(lambda x: jnp.full((2,), x, jnp.float32), HP)
     hp = hp.replace(critic_lr=jnp.array([0.0, LR]), actor_lr=jnp.array([LR, 0.0]))
-    states = jax.jit(jax.vmap(agent.init))(jax.random.split(jax.random.key(0), 2), hp)
-    kernel = states.online.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
+    states = jax.jit(jax.vmap(agent.init))(jax.random.split(_init_key(0), 2), hp)
+    kernel = states.online.actor["params"]["mlp"]["Dense_0"]["kernel"]
     assert not np.allclose(kernel[0], kernel[1])  # independent initialisations
     new, metrics, td = jax.jit(jax.vmap(agent.update, in_axes=(0, None)))(states, _batch(9))
     assert td.shape == (2, 8) and metrics["train/critic_loss"].shape == (2,)
@@ -289,10 +294,11 @@ def test_learns_a_one_step_goal_reaching_problem(config):
     the gap between its initial return and that of the optimal action ``clip(2 (goal - pos), -1, 1)``."""
     agent = _agent(config)
     hp = ddpg.DDPGHParams(gamma=0.0, clip_return=1.0, action_l2=0.05, actor_lr=3e-3, critic_lr=3e-3)
-    state = agent.init(jax.random.key(0), hp)
+    state = _jit("init", config)(_init_key(0), hp)
     state = agent.update_normalizer(state, _one_step_problem(jax.random.key(1), 4096))
     test = _one_step_problem(jax.random.key(2), 2048)
 
+    @jax.jit
     def policy_return(state):
         return jnp.mean(_one_step_reward(test.ag, test.goal, agent.act(state, test.obs, test.goal, None, False)))
 
@@ -309,6 +315,6 @@ def test_learns_a_one_step_goal_reaching_problem(config):
     state = train(state)
     after = float(policy_return(state))
     # With gamma = 0 the TD error is exactly the critic's error against the true Q.
-    mse = float(jnp.mean(agent.td_error(state, test) ** 2))
+    mse = float(jnp.mean(_jit("td_error", config)(state, test) ** 2))
     assert mse < 0.1 * float(jnp.var(test.reward)), (mse, float(jnp.var(test.reward)))
     assert optimal - after < 0.2 * (optimal - before), (before, after, optimal)

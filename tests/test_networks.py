@@ -19,14 +19,22 @@ POINT = dict(obs_size=4, goal_size=2, action_size=2, obs_tokens=PointReach.obs_t
 # One state token of the whole observation and a 1-d goal: the degenerate single-query/single-key form.
 SINGLE = dict(obs_size=25, goal_size=1, action_size=4, obs_tokens=(Token("all", 0, 25),))
 LAYOUTS = {"fetch": FETCH, "reach": REACH, "point": POINT, "single": SINGLE}
+SIZE_KEYS = ("obs_size", "goal_size", "action_size")
 SMALL_ATTENTION = N.NetworkConfig(kind="attention", hidden=32, layers=2, embed_dim=16, heads=4, ff_dim=32)
 
 
 @functools.lru_cache(maxsize=None)
 def _build(config, layout="fetch"):
-    """Networks and their initial ``(actor_params, critic_params)``, built once per test session."""
+    """Networks and their initial ``(actor_params, critic_params)``, built once per test session.
+
+    The key is an rbg key: its initialisers compile several times faster than threefry's on the CPU.
+    """
     nets = N.make_networks(config, **LAYOUTS[layout])
-    return nets, N.init_params(nets, jax.random.key(0))
+    return nets, jax.jit(lambda rng: N.init_params(nets, rng))(jax.random.key(0, impl="rbg"))
+
+
+def _weights(module, params, *inputs):
+    return jax.jit(functools.partial(N.attention_weights, module))(params, *inputs)
 
 
 def _count(config, layout="fetch"):
@@ -74,20 +82,28 @@ def test_repeated_token_names_are_rejected():
         N.make_networks(SMALL_ATTENTION, obs_size=4, goal_size=2, action_size=2, obs_tokens=tokens)
 
 
-@pytest.mark.parametrize(
-    "config, layout",
-    [(N.NetworkConfig(), "fetch"), (SMALL_ATTENTION, "fetch"), (SMALL_ATTENTION, "reach"), (SMALL_ATTENTION, "point")],
-    ids=["mlp-fetch", "attention-fetch", "attention-reach", "attention-point"],
-)
-def test_shapes_and_action_range(config, layout):
-    nets, (actor_p, critic_p) = _build(config, layout)
+@pytest.mark.parametrize("layout", ["fetch", "reach", "point"])
+@pytest.mark.parametrize("config", [N.NetworkConfig(), SMALL_ATTENTION], ids=["mlp", "attention"])
+def test_shapes(config, layout):
     sizes = LAYOUTS[layout]
-    obs, goal, action = _inputs(sizes, scale=5.0)
-    pi = nets.actor.apply(actor_p, obs, goal)
-    q = nets.critic.apply(critic_p, obs, goal, action)
-    assert pi.shape == (7, sizes["action_size"]) and q.shape == (7,)
+    nets = N.make_networks(config, **sizes)
+    params = jax.eval_shape(lambda rng: N.init_params(nets, rng), jax.random.key(0))
+    obs, goal, action = (jax.ShapeDtypeStruct((5, 7, sizes[k]), jnp.float32) for k in SIZE_KEYS)
+    assert jax.eval_shape(nets.actor.apply, params[0], obs, goal).shape == (5, 7, sizes["action_size"])
+    assert jax.eval_shape(nets.critic.apply, params[1], obs, goal, action).shape == (5, 7)
+
+
+@pytest.mark.parametrize("config", [N.NetworkConfig(), SMALL_ATTENTION], ids=["mlp", "attention"])
+def test_outputs_are_bounded_and_vary_with_the_inputs(config):
+    nets, (actor_p, critic_p) = _build(config)
+    obs, goal, action = _inputs(FETCH, scale=5.0)
+    pi = jax.jit(nets.actor.apply)(actor_p, obs, goal)
+    q = jax.jit(nets.critic.apply)(critic_p, obs, goal, action)
     assert float(jnp.max(jnp.abs(pi))) <= 1.0
-    assert float(jnp.std(pi)) > 1e-3 and float(jnp.std(q)) > 1e-3
+    assert float(jnp.min(jnp.std(pi, 0))) > 1e-3 and float(jnp.std(q)) > 1e-3
+    # The critic in two parts (features shared by Q(s, a) and Q(s, pi)) is the same function.
+    features = nets.critic.apply(critic_p, obs, goal, method="features")
+    np.testing.assert_allclose(nets.critic.apply(critic_p, features, action, method="value"), q, rtol=1e-5)
 
 
 def test_mlp_is_the_baselines_network():
@@ -97,7 +113,7 @@ def test_mlp_is_the_baselines_network():
     assert N.param_count(critic_p) == dense(32, 256) + 2 * dense(256, 256) + dense(256, 1)
     # Forward pass by hand: relu layers, tanh output; zero biases and Xavier-uniform kernels at init.
     obs, goal, action = _inputs(FETCH)
-    layers = [actor_p["params"]["MLP_0"][f"Dense_{i}"] for i in range(4)]
+    layers = [actor_p["params"]["mlp"][f"Dense_{i}"] for i in range(4)]
     x = np.concatenate([obs, goal], -1)
     for i, layer in enumerate(layers):
         assert not np.any(layer["bias"])
@@ -129,8 +145,13 @@ def test_each_state_token_embeds_only_its_own_slice():
         moved = emb.apply(params, obs.at[tok.start].add(1.0))
         changed = np.flatnonzero(np.max(np.abs(np.asarray(moved - base)), axis=-1) > 1e-6)
         assert changed.tolist() == [i], tok.name
-        kernel = params["params"][tok.name]
-        np.testing.assert_allclose(moved[i] - base[i], kernel[0], atol=1e-5)
+        np.testing.assert_allclose(moved[i] - base[i], params["params"]["kernel"][tok.start], atol=1e-5)
+    # Each token's rows of the kernel are Xavier-uniform with that token's fan-in.
+    kernel = np.asarray(params["params"]["kernel"])
+    for tok in (OBJECT_TOKENS[0], OBJECT_TOKENS[3]):
+        limit = np.sqrt(6 / (tok.stop - tok.start + 8))
+        rows = np.abs(kernel[tok.start : tok.stop])
+        assert rows.max() <= limit and rows.max() > 0.5 * limit
 
 
 @pytest.mark.parametrize("goal_tokens, n_tokens", [("coordinates", 3), ("coordinates+goal", 4)])
@@ -149,23 +170,22 @@ def test_goal_tokens(goal_tokens, n_tokens):
     "config",
     [
         SMALL_ATTENTION,
-        dataclasses.replace(SMALL_ATTENTION, attn_layers=2, goal_tokens="coordinates+goal"),
-        dataclasses.replace(SMALL_ATTENTION, fold_goal_projection=True),
+        dataclasses.replace(SMALL_ATTENTION, attn_layers=2, goal_tokens="coordinates+goal", fold_goal_projection=True),
     ],
-    ids=["default", "deep+whole-goal", "folded"],
+    ids=["default", "deep+whole-goal+folded"],
 )
 def test_attention_weights_are_distributions_that_follow_the_goal(config):
     nets, (actor_p, critic_p) = _build(config)
     obs, goal, action = _inputs(FETCH, scale=2.0)
     n_goal = 3 + (config.goal_tokens == "coordinates+goal")
     for module, params, inputs in ((nets.actor, actor_p, (obs, goal)), (nets.critic, critic_p, (obs, goal, action))):
-        w = N.attention_weights(module, params, *inputs)
+        w = _weights(module, params, *inputs)
         assert w.shape == (config.attn_layers, 7, config.heads, 9, n_goal)
         assert float(jnp.min(w)) > 0
         np.testing.assert_allclose(jnp.sum(w, -1), 1.0, atol=1e-5)
         # Different state tokens attend differently, and the weights move with the goal.
         assert float(jnp.max(jnp.std(w, axis=-2))) > 1e-2
-        w_other = N.attention_weights(module, params, obs, -goal, *inputs[2:])
+        w_other = _weights(module, params, obs, -goal, *inputs[2:])
         assert float(jnp.max(jnp.abs(w_other - w))) > 1e-2
 
 
@@ -185,8 +205,9 @@ def _readout(config, layout, obs, goals, frozen_goal=None):
     sizes = LAYOUTS[layout]
     p = jax.tree.map(np.asarray, actor_p["params"]["fusion"])
     e, h = config.embed_dim, config.heads
-    kernels = [p["state_tokens"][t.name] for t in sizes["obs_tokens"]]
-    x = np.stack([obs[t.start : t.stop] @ k for t, k in zip(sizes["obs_tokens"], kernels)]) + p["state_tokens"]["type"]
+    kernel = p["state_tokens"]["kernel"]
+    x = np.stack([obs[t.start : t.stop] @ kernel[t.start : t.stop] for t in sizes["obs_tokens"]])
+    x = x + p["state_tokens"]["type"]
     blk = p["block_0"]
     q = (x @ blk["q"]["kernel"] + blk["q"]["bias"]).reshape(-1, h, e // h)
 
@@ -208,7 +229,7 @@ def _readout(config, layout, obs, goals, frozen_goal=None):
         attended = np.einsum("hsg,ghd->shd", w, v).reshape(-1, e)
         outs.append(attended @ blk["out"]["kernel"] + blk["out"]["bias"])
         ws.append(w)
-    sown = N.attention_weights(nets.actor, actor_p, jnp.asarray(obs)[None].repeat(len(goals), 0), jnp.asarray(goals))
+    sown = _weights(nets.actor, actor_p, jnp.asarray(obs)[None].repeat(len(goals), 0), jnp.asarray(goals))
     return np.stack(outs), np.stack(ws), np.asarray(sown[0])
 
 

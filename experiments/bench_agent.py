@@ -1,0 +1,200 @@
+"""DDPG update cost of the concat MLP and the cross-attention variants, side by side.
+
+One process, FetchPush sizes and token layout (from the env). For every network
+variant and batch size it times, inside one jitted ``lax.scan`` over distinct
+batches (as in training), with compilation excluded and reported separately:
+
+* ``update``: ``agent.update`` (input clipping/normalisation, target actor and
+  critic forward, critic and actor gradients, both Adam steps);
+* ``full``: ``update`` + ``update_target`` (polyak) + ``update_normalizer`` every
+  step (training does the last two once per cycle of 40 updates, so this is
+  an upper bound).
+
+Per-update time is the median over repeats of (scan time / steps). Variants:
+
+* ``mlp``: baselines 3 x 256 concat MLPs;
+* ``attn``: cross-attention, default widths (embed 64, 4 heads, ff 128, head 3 x 256);
+* ``attn_matched``: same attention, head width chosen to match the MLPs' parameter count;
+* ``attn_matched_fold``: as ``attn_matched`` with the goal keys/values computed
+  directly from the goal coordinates (``fold_goal_projection``);
+* ``attn_matched_goaltok``: as ``attn_matched`` plus a whole-goal token (4 goal tokens);
+* ``attn_e32_matched``: embed 32, ff 64, size-matched head.
+
+``--small`` (a CPU check of the script) times ``full`` only, at batch 64, for
+the variants that compile distinct programs (``SMALL_VARIANTS``).
+
+    python -m experiments.bench_agent --out experiments/results   # GPU
+    python -m experiments.bench_agent --small --out /tmp          # CPU check
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import time
+from functools import partial
+from pathlib import Path
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import envs
+from phes_jax import ddpg, networks
+from phes_jax.types import Transition
+
+ATTENTION = networks.NetworkConfig(kind="attention")
+
+
+def _matched(**changes):
+    return lambda sizes: networks.size_matched(dataclasses.replace(ATTENTION, **changes), **sizes)
+
+
+# name -> (env sizes and obs_tokens -> NetworkConfig)
+VARIANTS = {
+    "mlp": lambda sizes: networks.NetworkConfig(),
+    "attn": lambda sizes: ATTENTION,
+    "attn_matched": _matched(),
+    "attn_matched_fold": _matched(fold_goal_projection=True),
+    "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
+    "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
+}
+# The width variants compile the same programs at other sizes; --small keeps the distinct programs.
+SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_goaltok")
+
+
+def variants(sizes: dict, names: tuple[str, ...]) -> dict[str, networks.NetworkConfig]:
+    """The network configs named ``names`` (keys of ``VARIANTS``)."""
+    return {name: VARIANTS[name](sizes) for name in names}
+
+
+def random_batches(seed: int, steps: int, batch: int, sizes: dict) -> Transition:
+    """``steps`` distinct batches ``[steps, batch, ...]`` with Fetch-like scales (numpy: no compiles)."""
+    rng = np.random.default_rng(seed)
+    o, g, a = sizes["obs_size"], sizes["goal_size"], sizes["action_size"]
+    shape = (steps, batch)
+
+    def normal(*dims):
+        return jnp.asarray(rng.normal(size=shape + dims), jnp.float32)
+
+    return Transition(
+        obs=normal(o),
+        ag=normal(g),
+        goal=normal(g),
+        action=jnp.asarray(rng.uniform(-1.0, 1.0, size=shape + (a,)), jnp.float32),
+        reward=-jnp.asarray(rng.random(shape) < 0.8, jnp.float32),
+        next_obs=normal(o),
+        next_ag=normal(g),
+        weight=jnp.ones(shape),
+    )
+
+
+def time_update(agent: ddpg.Agent, batch: int, steps: int, repeats: int, full: bool, sizes: dict) -> dict:
+    """Compile time and median ms per update of ``steps`` scanned updates at ``batch``."""
+
+    def step(state, b):
+        state, metrics, td_abs = agent.update(state, b)
+        if full:
+            state = agent.update_normalizer(agent.update_target(state), b)
+        return state, td_abs.mean() + metrics["train/critic_loss"]
+
+    @partial(jax.jit, donate_argnums=0)
+    def run(state, batches):
+        state, out = jax.lax.scan(step, state, batches)
+        return state, out
+
+    # An rbg key: its initialisers compile much faster than threefry's on the CPU; the values are alike.
+    state = jax.jit(agent.init)(jax.random.key(0, impl="rbg"), ddpg.DDPGHParams())
+    batches = random_batches(1, steps, batch, sizes)
+    t0 = time.perf_counter()
+    compiled = run.lower(state, batches).compile()
+    compile_s = time.perf_counter() - t0
+    state, out = compiled(state, batches)
+    jax.block_until_ready((state, out))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, out = compiled(state, batches)
+        jax.block_until_ready((state, out))
+        times.append((time.perf_counter() - t0) / steps * 1e3)
+    if not np.isfinite(np.asarray(out)).all():
+        raise FloatingPointError(f"non-finite loss in the benchmark at batch {batch}")
+    return {"compile_s": compile_s, "ms_per_update": float(np.median(times)), "ms_repeats": times}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument(
+        "--small",
+        action="store_true",
+        help=f"CPU-sized check: batch 64, few steps, 'full' only, variants {', '.join(SMALL_VARIANTS)}",
+    )
+    p.add_argument("--out", type=Path, required=True, help="folder for bench_agent.json (bench_agent_small.json)")
+    p.add_argument("--env", default="FetchPush", help="env whose sizes and obs_tokens are used")
+    args = p.parse_args(argv)
+
+    small = args.small
+    batches = (64,) if small else (256, 1024, 4096, 8192)
+    steps, repeats = (3, 3) if small else (50, 10)
+    measures = ("full",) if small else ("update", "full")  # small: one compile per variant
+    env = envs.make(args.env)
+    sizes = dict(obs_size=env.observation_size, goal_size=env.goal_size, action_size=env.action_size)
+    configs = variants({**sizes, "obs_tokens": env.obs_tokens}, SMALL_VARIANTS if small else tuple(VARIANTS))
+
+    result = {
+        "benchmark": "bench_agent",
+        "device_kind": jax.devices()[0].device_kind,
+        "platform": jax.devices()[0].platform,
+        "jax": jax.__version__,
+        "flax": flax.__version__,
+        "optax": optax.__version__,
+        "python": platform.python_version(),
+        "small": small,
+        "env": args.env,
+        "sizes": sizes,
+        "steps_per_call": steps,
+        "measures": measures,
+        "repeats": repeats,
+        "variants": {},
+        "results": [],
+    }
+    for name, config in configs.items():
+        nets = networks.make_networks(config, obs_tokens=env.obs_tokens, **sizes)
+        agent = ddpg.make_agent(ddpg.DDPGConfig(), nets, **sizes)
+        actor, critic = jax.eval_shape(lambda: networks.init_params(nets, jax.random.key(0)))
+        counts = {"actor": networks.param_count(actor), "critic": networks.param_count(critic)}
+        counts["total"] = counts["actor"] + counts["critic"]
+        result["variants"][name] = {"network": dataclasses.asdict(config), "params": counts}
+        for batch in batches:
+            for measure in measures:
+                r = time_update(agent, batch, steps, repeats, measure == "full", sizes)
+                result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
+                print(f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
+                      f"(compile {r['compile_s']:.1f} s)", flush=True)
+
+    ms = {(r["variant"], r["batch"], r["measure"]): r["ms_per_update"] for r in result["results"]}
+    result["ratio_to_mlp"] = {
+        f"{v}/{b}/{m}": ms[(v, b, m)] / ms[("mlp", b, m)] for (v, b, m) in ms if v != "mlp"
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / ("bench_agent_small.json" if small else "bench_agent.json")
+    path.write_text(json.dumps(result, indent=2))
+
+    print(f"\n{result['device_kind']} ({result['platform']}), jax {result['jax']}, {args.env}, ms per update")
+    print(f"{'variant':22s} {'params':>8s} {'batch':>6s} {'update':>8s} {'full':>8s} {'full/mlp':>9s}")
+    for name in configs:
+        for batch in batches:
+            update = f"{ms[(name, batch, 'update')]:8.3f}" if "update" in measures else f"{'-':>8s}"
+            print(
+                f"{name:22s} {result['variants'][name]['params']['total']:8d} {batch:6d} {update} "
+                f"{ms[(name, batch, 'full')]:8.3f} {ms[(name, batch, 'full')] / ms[('mlp', batch, 'full')]:9.2f}"
+            )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
