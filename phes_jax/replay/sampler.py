@@ -135,7 +135,8 @@ def _propagate(layout: TreeLayout, tree: TreeState, sums0: jax.Array, parents: l
 def set_leaves(layout: TreeLayout, tree: TreeState, index: jax.Array, value: jax.Array) -> TreeState:
     """Sets leaves ``index [M]`` to ``value [M]`` (non-negative) and refreshes their ancestors.
 
-    A duplicated index keeps one of its values; give duplicates equal values.
+    A duplicated index keeps one of its values (which one is unspecified); the
+    ancestors are recomputed from whichever was written, so the tree stays exact.
     """
     b = layout.branching
     sums0 = tree.sums[0].at[index // b, index % b].set(value.astype(jnp.float32))
