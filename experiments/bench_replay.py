@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--env", help="env whose sizes and compute_reward are used (FetchPush; --small: PointReach)")
     p.add_argument("--capacities", type=ints, help="stored steps, comma-separated (default 1e5,1e6,5e6)")
     p.add_argument("--batches", type=ints, help="batch sizes, comma-separated (default 256,4096)")
-    p.add_argument("--branchings", type=ints, help="sum-tree fan-outs, comma-separated (default 2,8,32,128,256)")
+    p.add_argument("--branchings", type=ints, help="sum-tree fan-outs, comma-separated (default 2,32,128,256,512)")
     p.add_argument("--tag", help="suffix of the output file name (for runs split over several calls)")
     args = p.parse_args(argv)
     start = time.perf_counter()
@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> None:
     capacities = args.capacities or ((20_000,) if small else (100_000, 1_000_000, 5_000_000))
     batches = args.batches or ((256,) if small else (256, 4096))
     # The default fan-out first: its fill provides the leaves of every tree, and it runs the whole gradient steps.
-    branchings = tuple(dict.fromkeys((default_b,) + (args.branchings or (() if small else (2, 8, 32, 128, 256)))))
+    branchings = tuple(dict.fromkeys((default_b,) + (args.branchings or (() if small else (2, 32, 128, 256, 512)))))
     cycle_steps = 8 if small else 40  # gradient steps per cycle (baselines: 40)
     steps, repeats = (cycle_steps, 2) if small else (4 * cycle_steps, 7)
     add_episodes, adds_per_call = (8, 4) if small else (64, 10)

@@ -322,10 +322,11 @@ def make_buffer(
             weight = jnp.power(sampler.min_positive(state.tree) / leaf_priority, beta(state.hparams, progress))
             index = leaf
         else:
-            k_e, k_t, k_g = jax.random.split(rng, 3)
-            e = jax.random.randint(k_e, (num,), 0, st.size)
-            t = jax.random.randint(k_t, (num,), 0, horizon)
-            goal = her.relabel_goals(config.strategy, relabel_probability, k_g, st.ag, st.goal[e, t], e, t, st.size)
+            k_step, k_goal = jax.random.split(rng)
+            bits = jax.random.bits(k_step, (2, num))
+            e = her.uniform_int(bits[0], 0, st.size)
+            t = her.uniform_int(bits[1], 0, horizon)
+            goal = her.relabel_goals(config.strategy, relabel_probability, k_goal, st.ag, st.goal[e, t], e, t, st.size)
             weight = jnp.ones((num,), jnp.float32)
             index = e * horizon + t
         batch = storage_lib.transitions(st, e, t, goal, weight, compute_reward)

@@ -16,6 +16,21 @@ import jax
 import jax.numpy as jnp
 
 
+def uniform_int(bits: jax.Array, low: jax.Array | int, high: jax.Array | int) -> jax.Array:
+    """Integers in ``[low, high)`` from uint32 random ``bits`` (elementwise, any shape).
+
+    ``bits % (high - low)``: one threefry word per draw (``jax.random.randint``
+    spends two); the modulo bias is below ``(high - low) / 2**32``.
+    """
+    span = (jnp.asarray(high) - jnp.asarray(low)).astype(jnp.uint32)
+    return jnp.asarray(low, jnp.int32) + (bits % span).astype(jnp.int32)
+
+
+def uniform_float(bits: jax.Array) -> jax.Array:
+    """Floats in ``[0, 1)`` (24-bit grid) from uint32 random ``bits``."""
+    return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+
+
 def hindsight_goals(
     strategy: str, rng: jax.Array | None, ag: jax.Array, e: jax.Array, t: jax.Array, num_episodes: jax.Array | int
 ) -> jax.Array:
@@ -32,17 +47,21 @@ def hindsight_goals(
     Returns:
       ``S + [goal_size]`` goals.
     """
+    bits = None if strategy == "final" else jax.random.bits(rng, (2,) + e.shape)
+    return _hindsight_goals(strategy, bits, ag, e, t, num_episodes)
+
+
+def _hindsight_goals(strategy, bits, ag, e, t, num_episodes):
+    """``hindsight_goals`` from random words ``bits [2, *S]``."""
     horizon = ag.shape[1] - 1
     if strategy == "future":
-        return ag[e, jax.random.randint(rng, e.shape, t + 1, horizon + 1)]
+        return ag[e, uniform_int(bits[0], t + 1, horizon + 1)]
     if strategy == "final":
         return ag[e, jnp.full(e.shape, horizon)]
     if strategy == "episode":
-        return ag[e, jax.random.randint(rng, e.shape, 0, horizon + 1)]
+        return ag[e, uniform_int(bits[0], 0, horizon + 1)]
     if strategy == "random":
-        k_episode, k_time = jax.random.split(rng)
-        other = jax.random.randint(k_episode, e.shape, 0, num_episodes)
-        return ag[other, jax.random.randint(k_time, e.shape, 0, horizon + 1)]
+        return ag[uniform_int(bits[0], 0, num_episodes), uniform_int(bits[1], 0, horizon + 1)]
     raise ValueError(f"strategy {strategy!r} draws no hindsight goal")
 
 
@@ -73,7 +92,7 @@ def relabel_goals(
     """
     if strategy == "none" or probability == 0.0:
         return goal
-    k_mask, k_goal = jax.random.split(rng)
-    relabel = jax.random.uniform(k_mask, e.shape) < probability
-    new = hindsight_goals(strategy, k_goal, ag, e, t, num_episodes)
+    bits = jax.random.bits(rng, (3,) + e.shape)
+    relabel = uniform_float(bits[0]) < probability
+    new = _hindsight_goals(strategy, bits[1:], ag, e, t, num_episodes)
     return jnp.where(relabel[..., None], new, goal)
