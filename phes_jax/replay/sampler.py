@@ -1,4 +1,4 @@
-"""A b-ary sum tree over float32 priorities: O(B log_b N) sampling and updates.
+"""A b-ary sum tree over float32 priorities: O(B b log_b N) sampling and updates.
 
 Layout. Level 0 holds the leaves (the priorities), stored as ``[rows_0, b]``:
 leaf ``i`` sits at ``(i // b, i % b)``. Node ``n`` of level ``l >= 1`` holds the
@@ -17,6 +17,12 @@ address more than 2^23 leaves, while here each level only chooses among ``b``
 children. The probability of a leaf is the product of the per-level
 conditionals ``v_child / sum(row)``, which telescopes to ``p_i / total``
 because every stored node is the sum of its row.
+
+Costs, for ``B`` draws or writes and depth ``D = ceil(log_b N)``: ``sample``
+gathers ``D + 1`` rows of ``b`` floats per draw; ``set_leaves`` writes the
+leaves and gathers and rewrites one row per level per leaf; ``set_blocks``
+(contiguous episodes) refreshes each block's ancestors as contiguous ranges.
+Memory is ``N (1 + 2 / (b - 1))`` floats.
 
 Float32 drift. Internal nodes are never updated by adding deltas: every write
 recomputes the touched ancestors from their rows (``_propagate``), so each
