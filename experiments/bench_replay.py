@@ -74,8 +74,8 @@ PROGRESS = 0.5
 class Bench:
     """Times jitted scans and records one row per measurement."""
 
-    def __init__(self, steps: int, repeats: int):
-        self.steps, self.repeats, self.rows = steps, repeats, []
+    def __init__(self, repeats: int):
+        self.repeats, self.rows = repeats, []
 
     def run(self, name: str, body, const, carry, keys, *, capacity: int, batch: int, per: int) -> None:
         """Times ``lax.scan`` of ``carry = body(const, carry, key)`` over ``keys``.
@@ -371,7 +371,7 @@ def main(argv: list[str] | None = None) -> None:
             "train_step_overhead": "train/phes(/cycle) / train/her - 1: a whole gradient step, default fan-out",
         },
     }
-    bench = Bench(steps, repeats)
+    bench = Bench(repeats)
 
     def write() -> None:
         result.update(wall_s=time.perf_counter() - start, results=bench.rows,
