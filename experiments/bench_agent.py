@@ -18,6 +18,8 @@ Per-update time is the median over repeats of (scan time / steps). Variants:
 * ``attn_matched_fold``: as ``attn_matched`` with the goal keys/values computed
   directly from the goal coordinates (``fold_goal_projection``);
 * ``attn_matched_goaltok``: as ``attn_matched`` plus a whole-goal token (4 goal tokens);
+* ``attn_matched_bcast``: as ``attn_matched`` with the attention contractions as
+  fused elementwise products and sums instead of batched matmuls (``attention_impl``);
 * ``attn_e32_matched``: embed 32, ff 64, size-matched head.
 
 ``--small`` (a CPU check of the script) times ``full`` only, at batch 64, for
@@ -61,10 +63,11 @@ VARIANTS = {
     "attn_matched": _matched(),
     "attn_matched_fold": _matched(fold_goal_projection=True),
     "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
+    "attn_matched_bcast": _matched(attention_impl="broadcast"),
     "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
 }
 # The width variants compile the same programs at other sizes; --small keeps the distinct programs.
-SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_goaltok")
+SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_goaltok", "attn_matched_bcast")
 
 
 def variants(sizes: dict, names: tuple[str, ...]) -> dict[str, networks.NetworkConfig]:

@@ -39,6 +39,7 @@ from envs.base import Token, check_tokens, require
 
 KINDS = ("mlp", "attention")
 GOAL_TOKENS = ("coordinates", "coordinates+goal")
+ATTENTION_IMPLS = ("einsum", "broadcast")
 
 _xavier = nn.initializers.xavier_uniform()
 _type_init = nn.initializers.normal(stddev=0.02)
@@ -64,6 +65,10 @@ class NetworkConfig:
         affine map of the goal token's input (the composition of the goal
         embedding and the key/value projection, the same function class) instead
         of embedding the goal tokens and projecting them; saves a matmul per block.
+      attention_impl: how the (tiny: tokens x goal tokens x head width) attention
+        contractions are computed, the same numbers either way: ``"einsum"``
+        (batched matmuls) or ``"broadcast"`` (elementwise products and sums,
+        which the compiler can fuse with the softmax).
     """
 
     kind: str = "mlp"
@@ -75,6 +80,7 @@ class NetworkConfig:
     ff_dim: int = 128
     goal_tokens: str = "coordinates"
     fold_goal_projection: bool = False
+    attention_impl: str = "einsum"
 
     def validate(self) -> None:
         """Raises ``envs.base.ConfigError`` (a ``ValueError``) naming the bad field."""
@@ -90,6 +96,11 @@ class NetworkConfig:
         )
         require(
             self.goal_tokens in GOAL_TOKENS, "goal_tokens", f"must be one of {GOAL_TOKENS}, got {self.goal_tokens!r}"
+        )
+        require(
+            self.attention_impl in ATTENTION_IMPLS,
+            "attention_impl",
+            f"must be one of {ATTENTION_IMPLS}, got {self.attention_impl!r}",
         )
 
 
@@ -183,10 +194,18 @@ class CrossAttentionBlock(nn.Module):
         k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
         v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
         q = nn.Dense(e, kernel_init=_xavier, name="q")(x).reshape(*x.shape[:-1], h, e // h)
-        logits = jnp.einsum("...shd,...ghd->...hsg", q, k) * (e // h) ** -0.5
-        weights = jax.nn.softmax(logits, axis=-1)
+        if cfg.attention_impl == "einsum":
+            logits = jnp.einsum("...shd,...ghd->...hsg", q, k)
+        else:  # [..., S, 1, H, d] * [..., 1, G, H, d] summed over d -> [..., H, S, G]
+            logits = jnp.moveaxis(jnp.sum(q[..., :, None, :, :] * k[..., None, :, :, :], -1), -1, -3)
+        weights = jax.nn.softmax(logits * (e // h) ** -0.5, axis=-1)
         self.sow("intermediates", "attention_weights", weights)
-        attended = jnp.einsum("...hsg,...ghd->...shd", weights, v).reshape(x.shape)
+        if cfg.attention_impl == "einsum":
+            attended = jnp.einsum("...hsg,...ghd->...shd", weights, v)
+        else:  # [..., S, G, H, 1] * [..., 1, G, H, d] summed over G -> [..., S, H, d]
+            w = jnp.moveaxis(weights, -3, -1)
+            attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
+        attended = attended.reshape(x.shape)
         x = nn.LayerNorm(name="ln_attn")(x + nn.Dense(e, kernel_init=_xavier, name="out")(attended))
         ff = nn.Dense(e, kernel_init=_xavier, name="ff_out")(
             nn.relu(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in")(x))

@@ -251,9 +251,14 @@ def test_hparams_are_traced_and_vmapped_per_seed():
     assert not np.allclose(kernel[0], kernel[1])  # independent initialisations
     new, metrics, td = jax.jit(jax.vmap(agent.update, in_axes=(0, None)))(states, _batch(9))
     assert td.shape == (2, 8) and metrics["train/critic_loss"].shape == (2,)
-    moved = lambda a, b, i: max(float(np.abs(x[i] - y[i]).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
-    assert moved(new.online.critic, states.online.critic, 0) == 0.0 and moved(new.online.actor, states.online.actor, 0) > 0
-    assert moved(new.online.critic, states.online.critic, 1) > 0 and moved(new.online.actor, states.online.actor, 1) == 0.0
+
+    def moved(net, seed):
+        pairs = zip(jax.tree.leaves(getattr(new.online, net)), jax.tree.leaves(getattr(states.online, net)))
+        return max(float(np.abs(a[seed] - b[seed]).max()) for a, b in pairs)
+
+    # Seed 0 has critic_lr 0, seed 1 actor_lr 0: each reads its own learning rates from its state.
+    assert moved("critic", 0) == 0.0 and moved("actor", 0) > 0
+    assert moved("critic", 1) > 0 and moved("actor", 1) == 0.0
 
 
 def test_config_and_size_errors():

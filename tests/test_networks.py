@@ -33,8 +33,14 @@ def _build(config, layout="fetch"):
     return nets, jax.jit(lambda rng: N.init_params(nets, rng))(jax.random.key(0, impl="rbg"))
 
 
+@functools.lru_cache(maxsize=None)
+def _jit(module, weights=False):
+    """``module.apply`` (or ``attention_weights`` of ``module``), jitted once per module."""
+    return jax.jit(functools.partial(N.attention_weights, module) if weights else module.apply)
+
+
 def _weights(module, params, *inputs):
-    return jax.jit(functools.partial(N.attention_weights, module))(params, *inputs)
+    return _jit(module, weights=True)(params, *inputs)
 
 
 def _count(config, layout="fetch"):
@@ -43,7 +49,8 @@ def _count(config, layout="fetch"):
     return N.param_count(jax.eval_shape(lambda rng: N.init_params(nets, rng), jax.random.key(0)))
 
 
-def _inputs(sizes, batch=7, seed=1, scale=1.0):
+def _inputs(sizes, batch=3, seed=1, scale=1.0):
+    """Random inputs; batch 3 is the readout test's, so jitted functions compile once for all tests."""
     k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
     return (
         scale * jax.random.normal(k1, (batch, sizes["obs_size"])),
@@ -54,7 +61,14 @@ def _inputs(sizes, batch=7, seed=1, scale=1.0):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("kind", "transformer"), ("heads", 3), ("hidden", 0), ("attn_layers", -1), ("goal_tokens", "pairs")],
+    [
+        ("kind", "transformer"),
+        ("heads", 3),
+        ("hidden", 0),
+        ("attn_layers", -1),
+        ("goal_tokens", "pairs"),
+        ("attention_impl", "flash"),
+    ],
 )
 def test_config_errors_name_the_field(field, value):
     config = dataclasses.replace(N.NetworkConfig(kind="attention"), **{field: value})
@@ -97,13 +111,17 @@ def test_shapes(config, layout):
 def test_outputs_are_bounded_and_vary_with_the_inputs(config):
     nets, (actor_p, critic_p) = _build(config)
     obs, goal, action = _inputs(FETCH, scale=5.0)
-    pi = jax.jit(nets.actor.apply)(actor_p, obs, goal)
-    q = jax.jit(nets.critic.apply)(critic_p, obs, goal, action)
+    pi = _jit(nets.actor)(actor_p, obs, goal)
+    q = _jit(nets.critic)(critic_p, obs, goal, action)
     assert float(jnp.max(jnp.abs(pi))) <= 1.0
     assert float(jnp.min(jnp.std(pi, 0))) > 1e-3 and float(jnp.std(q)) > 1e-3
     # The critic in two parts (features shared by Q(s, a) and Q(s, pi)) is the same function.
-    features = nets.critic.apply(critic_p, obs, goal, method="features")
-    np.testing.assert_allclose(nets.critic.apply(critic_p, features, action, method="value"), q, rtol=1e-5)
+    @jax.jit
+    def two_parts(params, obs, goal, action):
+        features = nets.critic.apply(params, obs, goal, method="features")
+        return nets.critic.apply(params, features, action, method="value")
+
+    np.testing.assert_allclose(two_parts(critic_p, obs, goal, action), q, rtol=1e-5, atol=1e-6)
 
 
 def test_mlp_is_the_baselines_network():
@@ -180,13 +198,27 @@ def test_attention_weights_are_distributions_that_follow_the_goal(config):
     n_goal = 3 + (config.goal_tokens == "coordinates+goal")
     for module, params, inputs in ((nets.actor, actor_p, (obs, goal)), (nets.critic, critic_p, (obs, goal, action))):
         w = _weights(module, params, *inputs)
-        assert w.shape == (config.attn_layers, 7, config.heads, 9, n_goal)
+        assert w.shape == (config.attn_layers, 3, config.heads, 9, n_goal)
         assert float(jnp.min(w)) > 0
         np.testing.assert_allclose(jnp.sum(w, -1), 1.0, atol=1e-5)
         # Different state tokens attend differently, and the weights move with the goal.
         assert float(jnp.max(jnp.std(w, axis=-2))) > 1e-2
         w_other = _weights(module, params, obs, -goal, *inputs[2:])
         assert float(jnp.max(jnp.abs(w_other - w))) > 1e-2
+
+
+def test_broadcast_attention_computes_the_same_function():
+    nets, (actor_p, critic_p) = _build(SMALL_ATTENTION)
+    other = N.make_networks(dataclasses.replace(SMALL_ATTENTION, attention_impl="broadcast"), **FETCH)
+    obs, goal, action = _inputs(FETCH, scale=2.0)
+    expected = _weights(nets.actor, actor_p, obs, goal)
+    np.testing.assert_allclose(_weights(other.actor, actor_p, obs, goal), expected, atol=1e-6)
+    np.testing.assert_allclose(
+        _jit(other.critic)(critic_p, obs, goal, action),
+        _jit(nets.critic)(critic_p, obs, goal, action),
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 def test_attention_weights_of_an_mlp_is_an_error():
