@@ -16,9 +16,7 @@ from phes_jax import networks as N
 FETCH = dict(obs_size=25, goal_size=3, action_size=4, obs_tokens=OBJECT_TOKENS)
 REACH = dict(obs_size=10, goal_size=3, action_size=4, obs_tokens=REACH_TOKENS)
 POINT = dict(obs_size=4, goal_size=2, action_size=2, obs_tokens=PointReach.obs_tokens)
-# One state token of the whole observation and a 1-d goal: the degenerate single-query/single-key form.
-SINGLE = dict(obs_size=25, goal_size=1, action_size=4, obs_tokens=(Token("all", 0, 25),))
-LAYOUTS = {"fetch": FETCH, "reach": REACH, "point": POINT, "single": SINGLE}
+LAYOUTS = {"fetch": FETCH, "reach": REACH, "point": POINT}
 SIZE_KEYS = ("obs_size", "goal_size", "action_size")
 SMALL_ATTENTION = N.NetworkConfig(kind="attention", hidden=32, layers=2, embed_dim=16, heads=4, ff_dim=32)
 
@@ -227,25 +225,25 @@ def test_attention_weights_of_an_mlp_is_an_error():
         N.attention_weights(nets.actor, actor_p, *_inputs(FETCH)[:2])
 
 
-def _readout(config, layout, obs, goals, frozen_goal=None):
-    """Hand computation of the first block's attention readout ``W_o sum_j a_ij v_j + b_o``.
+def _readout(obs, goals, frozen_goal=None, n_keys=None):
+    """Hand computation of the first block's attention readout ``W_o sum_j a_ij v_j + b_o`` (SMALL_ATTENTION, Fetch).
 
-    Returns ``(readout [n_goals, S, E], weights [n_goals, H, S, G], sown weights)``;
-    with ``frozen_goal`` the weights are those of that goal, only the values move.
+    Returns ``(readout [n_goals, S, E], weights [n_goals, H, S, G])``. With
+    ``frozen_goal`` the weights are those of that goal and only the values move;
+    with ``n_keys=1`` only the first goal token is attended (the single-key form).
     """
-    nets, (actor_p, _) = _build(config, layout)
-    sizes = LAYOUTS[layout]
-    p = jax.tree.map(np.asarray, actor_p["params"]["fusion"])
+    config = SMALL_ATTENTION
+    p = jax.tree.map(np.asarray, _build(config)[1][0]["params"]["fusion"])
     e, h = config.embed_dim, config.heads
     kernel = p["state_tokens"]["kernel"]
-    x = np.stack([obs[t.start : t.stop] @ kernel[t.start : t.stop] for t in sizes["obs_tokens"]])
+    x = np.stack([obs[t.start : t.stop] @ kernel[t.start : t.stop] for t in OBJECT_TOKENS])
     x = x + p["state_tokens"]["type"]
     blk = p["block_0"]
     q = (x @ blk["q"]["kernel"] + blk["q"]["bias"]).reshape(-1, h, e // h)
 
     def keys_values(goal):
         tokens = goal[:, None] * p["goal_tokens"]["coordinate"] + p["goal_tokens"]["type"]
-        kv = tokens @ blk["kv"]["kernel"] + blk["kv"]["bias"]
+        kv = (tokens @ blk["kv"]["kernel"] + blk["kv"]["bias"])[:n_keys]
         return kv[:, :e].reshape(-1, h, e // h), kv[:, e:].reshape(-1, h, e // h)
 
     def weights(goal):
@@ -261,8 +259,7 @@ def _readout(config, layout, obs, goals, frozen_goal=None):
         attended = np.einsum("hsg,ghd->shd", w, v).reshape(-1, e)
         outs.append(attended @ blk["out"]["kernel"] + blk["out"]["bias"])
         ws.append(w)
-    sown = _weights(nets.actor, actor_p, jnp.asarray(obs)[None].repeat(len(goals), 0), jnp.asarray(goals))
-    return np.stack(outs), np.stack(ws), np.asarray(sown[0])
+    return np.stack(outs), np.stack(ws)
 
 
 def test_attention_readout_is_not_a_linear_map_of_the_goal():
@@ -274,32 +271,31 @@ def test_attention_readout_is_not_a_linear_map_of_the_goal():
     segment vanishes and its goal-dependence is the same for every state. Here
     the second difference is large, it vanishes once the weights are frozen (so
     the non-linearity comes through the weights), and the goal's effect differs
-    between states; the same checks on the single-key module find it affine.
+    between states; the same checks on the single-key form find it affine.
     """
-    config = SMALL_ATTENTION
     rng = np.random.default_rng(0)
     obs_a, obs_b = rng.normal(size=(2, 25)) * 2
     g1, g2 = rng.uniform(-3, 3, size=(2, 3))
     goals = np.stack([g1, g2, (g1 + g2) / 2])
 
-    out, w, sown = _readout(config, "fetch", obs_a, goals)
-    np.testing.assert_allclose(w, sown, atol=1e-5)  # the hand computation is the module's attention
+    out, w = _readout(obs_a, goals)
+    nets, (actor_p, _) = _build(SMALL_ATTENTION)
+    sown = _weights(nets.actor, actor_p, jnp.asarray(obs_a)[None].repeat(3, 0), jnp.asarray(goals))
+    np.testing.assert_allclose(w, sown[0], atol=1e-5)  # the hand computation is the module's attention
     scale = np.abs(out[0] - out[1]).max()
-    second_diff = np.abs(out[0] + out[1] - 2 * out[2]).max()
-    assert second_diff > 0.1 * scale
+    assert np.abs(out[0] + out[1] - 2 * out[2]).max() > 0.1 * scale
 
-    frozen, _, _ = _readout(config, "fetch", obs_a, goals, frozen_goal=goals[2])
+    frozen, _ = _readout(obs_a, goals, frozen_goal=goals[2])
     assert np.abs(frozen[0] + frozen[1] - 2 * frozen[2]).max() < 1e-5 * scale
 
-    out_b, _, _ = _readout(config, "fetch", obs_b, goals)
-    mixed = np.abs((out[0] - out[1]) - (out_b[0] - out_b[1])).max()
-    assert mixed > 0.1 * scale
+    out_b, _ = _readout(obs_b, goals)
+    assert np.abs((out[0] - out[1]) - (out_b[0] - out_b[1])).max() > 0.1 * scale
 
-    # Control: one state token and one goal token is the degenerate form; the same checks find it affine.
-    d_goals = goals[:, :1]
-    d_out, d_w, _ = _readout(config, "single", obs_a, d_goals)
+    # Control: the single-key form (same parameters, one goal token); the same checks find it affine.
+    d_out, d_w = _readout(obs_a, goals, n_keys=1)
     np.testing.assert_allclose(d_w, 1.0)
     d_scale = np.abs(d_out[0] - d_out[1]).max()
+    assert d_scale > 0.1 * scale
     assert np.abs(d_out[0] + d_out[1] - 2 * d_out[2]).max() < 1e-5 * d_scale
-    d_out_b, _, _ = _readout(config, "single", obs_b, d_goals)
+    d_out_b, _ = _readout(obs_b, goals, n_keys=1)
     assert np.abs((d_out[0] - d_out[1]) - (d_out_b[0] - d_out_b[1])).max() < 1e-5 * d_scale
