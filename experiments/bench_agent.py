@@ -23,7 +23,7 @@ Per-update time is the median over repeats of (scan time / steps). Variants:
 * ``attn_e32_matched``: embed 32, ff 64, size-matched head.
 
 ``--small`` (a CPU check of the script) times ``full`` only, at batch 64, for
-the variants that compile distinct programs (``SMALL_VARIANTS``).
+one variant per code path (``SMALL_VARIANTS``).
 
     python -m experiments.bench_agent --out experiments/results   # GPU
     python -m experiments.bench_agent --small --out /tmp          # CPU check
@@ -38,6 +38,7 @@ import platform
 import time
 from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import flax
 import jax
@@ -66,8 +67,8 @@ VARIANTS = {
     "attn_matched_bcast": _matched(attention_impl="broadcast"),
     "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
 }
-# The width variants compile the same programs at other sizes; --small keeps the distinct programs.
-SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_goaltok", "attn_matched_bcast")
+# --small keeps one variant per code path (the others compile the same code at other sizes).
+SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast")
 
 
 def variants(sizes: dict, names: tuple[str, ...]) -> dict[str, networks.NetworkConfig]:
@@ -96,8 +97,13 @@ def random_batches(seed: int, steps: int, batch: int, sizes: dict) -> Transition
     )
 
 
-def time_update(agent: ddpg.Agent, batch: int, steps: int, repeats: int, full: bool, sizes: dict) -> dict:
-    """Compile time and median ms per update of ``steps`` scanned updates at ``batch``."""
+def time_update(
+    agent: ddpg.Agent, init: Callable, batch: int, steps: int, repeats: int, full: bool, sizes: dict
+) -> dict:
+    """Compile time and median ms per update of ``steps`` scanned updates at ``batch``.
+
+    ``init`` is the jitted ``agent.init``; each call starts from a fresh state (it is donated).
+    """
 
     def step(state, b):
         state, metrics, td_abs = agent.update(state, b)
@@ -110,8 +116,7 @@ def time_update(agent: ddpg.Agent, batch: int, steps: int, repeats: int, full: b
         state, out = jax.lax.scan(step, state, batches)
         return state, out
 
-    # An rbg key: its initialisers compile much faster than threefry's on the CPU; the values are alike.
-    state = jax.jit(agent.init)(jax.random.key(0, impl="rbg"), ddpg.DDPGHParams())
+    state = init(jax.random.key(0, impl="rbg"), ddpg.DDPGHParams())
     batches = random_batches(1, steps, batch, sizes)
     t0 = time.perf_counter()
     compiled = run.lower(state, batches).compile()
@@ -168,13 +173,15 @@ def main(argv: list[str] | None = None) -> None:
     for name, config in configs.items():
         nets = networks.make_networks(config, obs_tokens=env.obs_tokens, **sizes)
         agent = ddpg.make_agent(ddpg.DDPGConfig(), nets, **sizes)
+        # Initialised with rbg keys: their initialisers compile much faster than threefry's on the CPU.
+        init = jax.jit(agent.init)
         actor, critic = jax.eval_shape(lambda: networks.init_params(nets, jax.random.key(0)))
         counts = {"actor": networks.param_count(actor), "critic": networks.param_count(critic)}
         counts["total"] = counts["actor"] + counts["critic"]
         result["variants"][name] = {"network": dataclasses.asdict(config), "params": counts}
         for batch in batches:
             for measure in measures:
-                r = time_update(agent, batch, steps, repeats, measure == "full", sizes)
+                r = time_update(agent, init, batch, steps, repeats, measure == "full", sizes)
                 result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
                 print(f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
                       f"(compile {r['compile_s']:.1f} s)", flush=True)
