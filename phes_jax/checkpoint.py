@@ -65,4 +65,15 @@ class Checkpoints:
         self._manager.close()
 
 
-__all__ = ["KEEP", "Checkpoints"]
+def latest_epoch(folder: Path) -> int | None:
+    """Epochs done at the newest complete checkpoint in ``folder``, or None (also when it is missing)."""
+    if not Path(folder).is_dir():
+        return None
+    checkpoints = Checkpoints(folder)
+    try:
+        return checkpoints.latest_epoch()
+    finally:
+        checkpoints.close()
+
+
+__all__ = ["KEEP", "Checkpoints", "latest_epoch"]

@@ -34,11 +34,13 @@ from tqdm import tqdm
 
 from phes_jax import config as cfg
 from phes_jax import report, runlog, train
-from phes_jax.checkpoint import Checkpoints
+from phes_jax.checkpoint import Checkpoints, latest_epoch
 
 PROG = "phes_jax.run"
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
+# the quantities a divergence is reported by, when several are non-finite at once
+CHECK_FIRST = (train.NONFINITE, "train/critic_loss", "train/actor_loss")
 DEFAULT_CACHE = Path.home() / ".cache" / "phes_jax" / "xla"
 # flag -> config key; each flag is the same as --set KEY=VALUE
 FLAGS = {
@@ -83,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train DDPG + HER / PHES (E0-E3) on an MJX Fetch task; every output goes to one run folder.",
         epilog=epilog,
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
     p.add_argument(
         "--exp",
@@ -249,9 +252,7 @@ def prepare(args: argparse.Namespace) -> Plan:
             f"replay.capacity={config.replay.capacity} x {config.num_runs} runs) but the {where} is "
             f"{_gib(limit)}; lower replay.capacity, --seeds or the sweep"
         )
-    resume_from = None
-    if args.resume:
-        resume_from = Checkpoints(out / "checkpoints").latest_epoch() if (out / "checkpoints").is_dir() else None
+    resume_from = latest_epoch(out / "checkpoints") if args.resume else None
     return Plan(config, trainer, out, resume_from, memory)
 
 
@@ -275,14 +276,15 @@ def _rows(metrics: dict[str, np.ndarray], epoch: int, point: int, seeds: int, ti
 
 def _first_nonfinite(metrics: dict[str, np.ndarray], plan: Plan, epoch: int) -> str | None:
     points = _point_dirs(plan)
-    for key, values in sorted(metrics.items()):
+    for key in sorted(metrics, key=lambda k: (CHECK_FIRST.index(k) if k in CHECK_FIRST else len(CHECK_FIRST), k)):
+        values = metrics[key]
         bad = np.nonzero(~np.isfinite(values) | ((key == train.NONFINITE) & (values > 0)))[0]
         if len(bad):
             r = int(bad[0])
             label, _ = points[r // plan.config.seeds]
             where = f"seed {r % plan.config.seeds}" + (f", sweep point {label}" if label else "")
             what = (
-                f"the train state holds {int(values[r])} non-finite values"
+                f"the parameters, optimizer states or normalizers hold {int(values[r])} non-finite values"
                 if key == train.NONFINITE
                 else f"{key} = {values[r]}"
             )
@@ -319,19 +321,22 @@ def execute(plan: Plan) -> int:
     checkpoints = Checkpoints(plan.out / "checkpoints")
     init, epoch_fn = train.batched(trainer)
     keys, hparams = train.run_keys(config), cfg.batched_hparams(config)
-    start, wall_before = 0, 0.0
+    start, wall_before, compile_before = 0, 0.0, 0.0
     if plan.resume_from is not None:
         state, meta = checkpoints.restore(plan.resume_from, jax.eval_shape(init, keys, hparams))
-        start, wall_before = plan.resume_from, float(meta["wall_s"])
+        start, wall_before, compile_before = plan.resume_from, float(meta["wall_s"]), float(meta["compile_s"])
         print(f"{PROG}: resuming {plan.out} after epoch {start}", file=sys.stderr)
     else:
         state = init(keys, hparams)
     for log in logs.values():
         log.truncate(start)
-    t = time.perf_counter()
-    compiled = epoch_fn.lower(state).compile()
-    compile_s = time.perf_counter() - t
-    print(f"{PROG}: compiled one epoch in {compile_s:.1f} s (or loaded it from the compilation cache)", file=sys.stderr)
+    compile_s = compile_before
+    if start < config.epochs:
+        t = time.perf_counter()
+        compiled = epoch_fn.lower(state).compile()
+        took = time.perf_counter() - t
+        compile_s += took
+        print(f"{PROG}: compiled one epoch in {took:.1f} s (or loaded it from the cache)", file=sys.stderr)
     counts = train.param_counts(trainer)
     steps_per_epoch = config.num_runs * trainer.steps_per_epoch
     extra = {"params": counts, "compile_s": compile_s, "device": jax.devices()[0].device_kind}
@@ -346,11 +351,12 @@ def execute(plan: Plan) -> int:
         problem = _first_nonfinite(metrics, plan, epoch)
         if problem:
             bar.close()
-            print(
-                f"{PROG}: stopped: {problem}; the last good checkpoint (epoch {last_saved}) is kept in "
-                f"{plan.out / 'checkpoints'}",
-                file=sys.stderr,
+            kept = (
+                f"the last good checkpoint (epoch {last_saved}) is kept in {plan.out / 'checkpoints'}"
+                if last_saved
+                else "no checkpoint had been saved yet"
             )
+            print(f"{PROG}: stopped: {problem}; {kept}", file=sys.stderr)
             status = 1
             break
         wall = wall_before + time.perf_counter() - started
@@ -363,7 +369,7 @@ def execute(plan: Plan) -> int:
         for p, (label, _) in enumerate(points):
             logs[label].append(_rows(metrics, epoch, p, config.seeds, timing))
         if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
-            checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch})
+            checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
             _write_reports(plan, logs, extra)
         bar.set_postfix(success=f"{float(np.mean(metrics[report.SUCCESS])):.3f}", sps=f"{timing['time/sps']:.0f}")

@@ -42,7 +42,10 @@ TASK_TOLERANCES: dict[str, tuple[float, ...]] = {
     "FetchPickAndPlace": (0.07,),
     "FetchSlide": (0.20,),
 }
-NONFINITE = "train/nonfinite_state"
+NONFINITE = "train/nonfinite_params"
+# per-step env metrics logged (as train/<name>, the fraction of training env steps) when the env reports them;
+# "diverged": steps whose physics blew up and were reset by the env
+STEP_METRICS = ("diverged",)
 
 
 @struct.dataclass
@@ -132,33 +135,38 @@ def make_train(config: Config) -> Trainer:
             updates=zero,
         )
 
-    def rollout(agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool) -> Episodes:
+    def rollout(
+        agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool
+    ) -> tuple[Episodes, dict[str, jax.Array]]:
+        """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them."""
         k_reset, k_steps = jax.random.split(rng)
         first = jax.vmap(env.reset)(jax.random.split(k_reset, num))
 
         def step(env_state, key):
             obs = env_state.obs
             action = agent.act(agent_state, obs["observation"], obs["desired_goal"], key, explore)
-            return jax.vmap(env.step)(env_state, action), (obs, action)
+            next_state = jax.vmap(env.step)(env_state, action)
+            return next_state, (obs, action, {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics})
 
-        last, (obs, action) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
+        last, (obs, action, step_metrics) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
 
         def with_last(x, x_last):
             return jnp.swapaxes(jnp.concatenate([x, x_last[None]], axis=0), 0, 1)
 
-        return Episodes(
+        episodes = Episodes(
             obs=with_last(obs["observation"], last.obs["observation"]),
             ag=with_last(obs["achieved_goal"], last.obs["achieved_goal"]),
             goal=jnp.swapaxes(obs["desired_goal"], 0, 1),
             action=jnp.swapaxes(action, 0, 1),
         )
+        return episodes, {k: jnp.mean(v) for k, v in step_metrics.items()}
 
     def final_success(episodes: Episodes, threshold: float | None = None) -> jax.Array:
         return jnp.mean(env.is_success(episodes.ag[:, -1], episodes.goal[:, -1], threshold))
 
     def cycle(state: TrainState, _) -> tuple[TrainState, dict[str, jax.Array]]:
         rng, k_rollout, k_add, k_relabel, k_updates = jax.random.split(state.rng, 5)
-        episodes = rollout(state.agent, k_rollout, config.num_envs, explore=True)
+        episodes, env_metrics = rollout(state.agent, k_rollout, config.num_envs, explore=True)
         buffer_state = buffer.add(
             state.buffer, episodes, priority_fn=functools.partial(agent.td_error, state.agent), rng=k_add
         )
@@ -179,6 +187,7 @@ def make_train(config: Config) -> Trainer:
         agent_state = agent.update_target(agent_state)
         metrics = {k: jnp.mean(v) for k, v in metrics.items()}
         metrics["train/success"] = final_success(episodes)
+        metrics.update({f"train/{k}": v for k, v in env_metrics.items()})
         new = state.replace(
             agent=agent_state,
             buffer=buffer_state,
@@ -191,7 +200,7 @@ def make_train(config: Config) -> Trainer:
     def epoch(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         state, per_cycle = jax.lax.scan(cycle, state, None, length=config.cycles_per_epoch)
         rng, k_eval = jax.random.split(state.rng)
-        test = rollout(state.agent, k_eval, config.eval_episodes, explore=False)
+        test, _ = rollout(state.agent, k_eval, config.eval_episodes, explore=False)
         metrics = {k: jnp.mean(v) for k, v in per_cycle.items()}
         metrics["eval/success"] = final_success(test)
         for tol in tolerances:
@@ -200,8 +209,9 @@ def make_train(config: Config) -> Trainer:
         metrics.update(buffer.stats(state.buffer, progress(state.updates)))
         metrics["train/env_steps"] = state.env_steps
         metrics["train/updates"] = state.updates
+        learned = state.agent.replace(hparams=None)  # parameters, optimizer moments, normalizers
         metrics[NONFINITE] = sum(
-            jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(state.agent) if jnp.issubdtype(x.dtype, jnp.floating)
+            jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(learned) if jnp.issubdtype(x.dtype, jnp.floating)
         )
         return state.replace(rng=rng, epoch=state.epoch + 1), metrics
 

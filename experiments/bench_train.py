@@ -1,0 +1,308 @@
+"""Whole-loop training speed: SPS of E0-E3, the cost of vmapped seeds, wall clock to 90% success.
+
+One process runs every variant on the same device, each through the trainer
+exactly as ``phes_jax.run`` drives it (``train.batched``: one jitted,
+vmapped epoch per host call with the state donated), with the compile
+done ahead of time and reported apart:
+
+* ``sps``: for E0-E3 at each env count, env steps per second of the whole
+  loop (rollouts, replay, updates, evaluation) over the median of
+  ``--repeats`` epochs after one warm-up epoch. The updates per cycle scale
+  with the env count, so every variant keeps its preset's data-to-update
+  ratio (for the GPU presets: that of OpenAI baselines HER).
+* ``seeds``: E0 at the first env count with ``--seeds`` vmapped runs against
+  one: median epoch time of each and their ratio (target: <= 2x for 5 seeds).
+* ``to90``: E0 (one seed, at the first env count) trained epoch after epoch
+  until the eval success reaches 90% (at most the preset's epochs), on each
+  ``--to90-envs`` task: wall clock with and without the compile, epochs and
+  env steps.
+
+Variants that share a config (E0 at the first env count with one seed: in
+``sps``, ``seeds`` and ``to90`` on the ``sps`` task) are compiled once and
+restarted from a fresh state; the compile time reported is that one compile.
+
+Targets on one H100 (issue 5): FetchPush E0 to 90% in <= 2 minutes; 5 seeds
+in <= 2x the time of one; E3 SPS >= 0.5x E0 SPS.
+
+The JSON (``OUT/bench_train.json``; ``--tag`` adds a suffix) is rewritten
+after every measurement, so a run cut short keeps what it measured;
+``--parts`` splits a run over several calls.
+
+    python -m experiments.bench_train --out experiments/results                  # GPU
+    python -m experiments.bench_train --small --out /tmp                         # CPU check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from phes_jax import config as cfg
+from phes_jax import train
+
+EXPERIMENTS = ("E0", "E1", "E2", "E3")
+TARGETS = {"to90_fetchpush_s": 120.0, "seeds5_over_seeds1": 2.0, "e3_over_e0_sps": 0.5}
+# --small: a CPU-sized check that the script runs end to end (PointReach with
+# small networks and epochs; the action penalty off, as in tests/test_train.py,
+# so that it learns). XLA:CPU code generation is cut down (faster compile,
+# slower code), so its figures say nothing about speed.
+SMALL = {
+    "env": "PointReach",
+    "num_envs": 4,
+    "epochs": 200,
+    "cycles_per_epoch": 2,
+    "updates_per_cycle": 10,
+    "batch_size": 128,
+    "eval_episodes": 50,
+    "network.hidden": 64,
+    "network.layers": 2,
+    "network.embed_dim": 16,
+    "network.heads": 2,
+    "network.ff_dim": 32,
+    "ddpg.action_l2": 0.0,
+}
+SMALL_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def make_config(exp: str, overrides: dict[str, Any]) -> cfg.Config:
+    """The preset ``exp`` with ``overrides`` (dotted keys) applied."""
+    data = cfg.load_preset(exp)
+    for key, value in overrides.items():
+        data = cfg.set_key(data, key, value)
+    return cfg.from_dict(data)
+
+
+class Measured:
+    """A trainer compiled ahead of time, with its compile time.
+
+    Args:
+      config: the run's config.
+      compiler_options: XLA options for both compiles (``--small`` only).
+    """
+
+    def __init__(self, config: cfg.Config, compiler_options: dict[str, Any]):
+        self.config = config
+        self.trainer = train.make_train(config)
+        init, epoch = train.batched(self.trainer)
+        self.inputs = train.run_keys(config), cfg.batched_hparams(config)
+        t = time.perf_counter()
+        self.init = init.lower(*self.inputs).compile(compiler_options=compiler_options)
+        self.restart()
+        self.epoch = epoch.lower(self.state).compile(compiler_options=compiler_options)
+        self.compile_s = time.perf_counter() - t
+
+    def restart(self) -> None:
+        """A fresh train state (epoch 0), without compiling again."""
+        self.state = jax.block_until_ready(self.init(*self.inputs))
+
+    def step(self) -> tuple[float, dict[str, np.ndarray]]:
+        """Runs one epoch; returns its wall time (metrics fetched) and the metrics."""
+        t = time.perf_counter()
+        self.state, metrics = self.epoch(self.state)
+        metrics = jax.device_get(metrics)
+        return time.perf_counter() - t, metrics
+
+    def median_epoch(self, repeats: int) -> tuple[float, list[float]]:
+        """One warm-up epoch, then the median of ``repeats`` timed epochs."""
+        self.step()
+        times = [self.step()[0] for _ in range(repeats)]
+        return float(np.median(times)), times
+
+
+class Compiled:
+    """``Measured`` trainers by config, so that parts sharing a config compile it once."""
+
+    def __init__(self, compiler_options: dict[str, Any]):
+        self.options, self.cache = compiler_options, {}
+
+    def get(self, config: cfg.Config) -> Measured:
+        key = cfg.dumps(config)
+        if key not in self.cache:
+            self.cache[key] = Measured(config, self.options)
+        return self.cache[key]
+
+
+def scaled(base: cfg.Config, num_envs: int, preset_envs: int) -> dict[str, Any]:
+    """Overrides running ``base`` at ``num_envs`` envs with its data-to-update ratio kept."""
+    updates = max(1, round(base.updates_per_cycle * num_envs / preset_envs))
+    return {"num_envs": num_envs, "updates_per_cycle": updates}
+
+
+class Results:
+    """The JSON record, rewritten after every measurement."""
+
+    def __init__(self, path: Path, header: dict[str, Any]):
+        self.path, self.data = path, {**header, "sps": [], "seeds": [], "to90": []}
+        self.write()
+
+    def add(self, part: str, row: dict[str, Any]) -> None:
+        self.data[part].append(row)
+        print(json.dumps(row), flush=True)
+        self.write()
+
+    def write(self) -> None:
+        self.path.write_text(json.dumps(self.data, indent=2) + "\n")
+
+
+def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
+    for num_envs in args.envs:
+        for exp in EXPERIMENTS:
+            preset = make_config(exp, base)
+            config = make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs)})
+            m = compiled.get(config)
+            m.restart()
+            median, times = m.median_epoch(args.repeats)
+            results.add(
+                "sps",
+                {
+                    "exp": exp,
+                    "env": config.env,
+                    "num_envs": num_envs,
+                    "updates_per_cycle": config.updates_per_cycle,
+                    "batch_size": config.batch_size,
+                    "steps_per_epoch": m.trainer.steps_per_epoch,
+                    "compile_s": m.compile_s,
+                    "epoch_s_median": median,
+                    "epoch_s": times,
+                    "sps": m.trainer.steps_per_epoch / median,
+                    "params": train.param_counts(m.trainer),
+                },
+            )
+
+
+def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
+    preset = make_config("E0", base)
+    num_envs = args.envs[0]
+    medians = {}
+    for seeds in (1, args.seeds):
+        config = make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs)})
+        m = compiled.get(config)
+        m.restart()
+        medians[seeds], times = m.median_epoch(args.repeats)
+        results.add(
+            "seeds",
+            {
+                "exp": "E0",
+                "env": config.env,
+                "num_envs": num_envs,
+                "seeds": seeds,
+                "compile_s": m.compile_s,
+                "epoch_s_median": medians[seeds],
+                "epoch_s": times,
+                "sps_all_seeds": seeds * m.trainer.steps_per_epoch / medians[seeds],
+                "time_ratio_vs_1_seed": medians[seeds] / medians[1],
+            },
+        )
+
+
+def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
+    for env in args.to90_envs:
+        preset = make_config("E0", {**base, "env": env})
+        config = make_config("E0", {**base, "env": env, "seeds": 1, **scaled(preset, args.envs[0], preset.num_envs)})
+        m = compiled.get(config)
+        m.restart()
+        elapsed, success, reached = 0.0, [], None
+        for epoch in range(1, config.epochs + 1):
+            dt, metrics = m.step()
+            elapsed += dt
+            success.append(float(np.mean(metrics["eval/success"])))
+            if success[-1] >= 0.9:
+                reached = epoch
+                break
+        results.add(
+            "to90",
+            {
+                "exp": "E0",
+                "env": env,
+                "num_envs": config.num_envs,
+                "reached_epoch": reached,
+                "env_steps": reached * m.trainer.steps_per_epoch if reached else None,
+                "wall_s_without_compile": elapsed if reached else None,
+                "compile_s": m.compile_s,
+                "wall_s_with_compile": elapsed + m.compile_s if reached else None,
+                "eval_success_by_epoch": success,
+            },
+        )
+
+
+def summary_table(data: dict[str, Any]) -> str:
+    lines = [f"device: {data['device_kind']}  jax {data['jax_version']}"]
+    if data["sps"]:
+        lines.append(f"{'exp':<4} {'envs':>6} {'updates':>8} {'compile s':>10} {'epoch s':>9} {'SPS':>10}")
+        for r in data["sps"]:
+            lines.append(
+                f"{r['exp']:<4} {r['num_envs']:>6} {r['updates_per_cycle']:>8} {r['compile_s']:>10.1f} "
+                f"{r['epoch_s_median']:>9.3f} {r['sps']:>10.0f}"
+            )
+    for r in data["seeds"]:
+        lines.append(f"seeds {r['seeds']}: epoch {r['epoch_s_median']:.3f} s, {r['time_ratio_vs_1_seed']:.2f}x one seed")
+    for r in data["to90"]:
+        lines.append(
+            f"to 90% {r['env']}: epoch {r['reached_epoch']}, {r['wall_s_without_compile']} s without compile, "
+            f"{r['wall_s_with_compile']} s with (compile {r['compile_s']:.1f} s)"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0], allow_abbrev=False)
+    p.add_argument("--small", action="store_true", help="CPU-sized check (PointReach, tiny networks)")
+    p.add_argument("--out", default="experiments/results", help="folder for bench_train[<tag>].json")
+    p.add_argument("--tag", default="", help="suffix of the JSON file name")
+    p.add_argument("--parts", default="sps,seeds,to90", help="comma-separated subset of sps,seeds,to90")
+    p.add_argument("--envs", default=None, help="env counts for sps (default 256,1024,4096; --small: 4)")
+    p.add_argument("--seeds", type=int, default=5, help="vmapped seeds compared with one (default 5)")
+    p.add_argument("--repeats", type=int, default=None, help="timed epochs per variant (default 3; --small: 2)")
+    p.add_argument("--to90-envs", default=None, help="tasks for to90 (default FetchReach,FetchPush; --small: PointReach)")
+    p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
+    args = p.parse_args()
+    small = args.small
+    args.envs = [int(x) for x in (args.envs or ("4" if small else "256,1024,4096")).split(",")]
+    args.repeats = args.repeats or (2 if small else 3)
+    args.to90_envs = (args.to90_envs or ("PointReach" if small else "FetchReach,FetchPush")).split(",")
+    parts = args.parts.split(",")
+    compiled = Compiled(SMALL_COMPILE if small else {})
+    base = {**SMALL} if small else {}
+    base["env"] = args.sps_env or ("PointReach" if small else "FetchPush")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = jax.devices()[0]
+    header = {
+        "benchmark": "bench_train",
+        "device_kind": device.device_kind,
+        "platform": device.platform,
+        "jax_version": jax.__version__,
+        "python": platform.python_version(),
+        "small": small,
+        "compiler_options": compiled.options,
+        "targets": TARGETS,
+        "args": {k: v for k, v in vars(args).items()},
+    }
+    results = Results(out / f"bench_train{args.tag}.json", header)
+    if "sps" in parts:
+        bench_sps(args, results, base, compiled)
+    if "seeds" in parts:
+        bench_seeds(args, results, base, compiled)
+    if "to90" in parts:
+        bench_to90(args, results, base, compiled)
+    data = results.data
+    sps = {(r["exp"], r["num_envs"]): r["sps"] for r in data["sps"]}
+    data["ratios"] = {
+        f"e3_over_e0_sps@{n}": sps[("E3", n)] / sps[("E0", n)] for n in args.envs if ("E3", n) in sps and ("E0", n) in sps
+    }
+    results.write()
+    print(summary_table(data))
+    for key, value in data["ratios"].items():
+        print(f"{key}: {value:.2f}")
+    print(f"written {results.path}")
+
+
+if __name__ == "__main__":
+    main()

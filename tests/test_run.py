@@ -1,0 +1,218 @@
+"""The ``phes_jax.run`` command: bad input exits 2 before compiling; a run writes every output and resumes."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phes_jax import config as cfg
+from phes_jax import report, run, runlog
+
+# A tiny E0 on PointReach whose epochs each take a noticeable moment (so a kill lands mid-run).
+TINY = [
+    "--exp", "E0", "--env", "PointReach", "--num-envs", "4", "--seeds", "2", "--epochs", "6",
+    "--cycles", "5", "--updates", "100", "--batch-size", "64", "--eval-episodes", "10", "--checkpoint-every", "2",
+    "--set", "network.hidden=32", "--set", "network.layers=1",
+]  # fmt: skip
+
+
+# Cheaper XLA:CPU code generation for the training subprocesses: compiling dominates these runs.
+FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
+
+
+@pytest.fixture
+def no_training(monkeypatch):
+    """Fails the test if the command gets as far as training (bad input must stop before)."""
+
+    def forbidden(plan):
+        raise AssertionError("execute() reached: the input should have been rejected before any compilation")
+
+    monkeypatch.setattr(run, "execute", forbidden)
+
+
+def error_line(capsys, argv):
+    assert run.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("phes_jax.run: error:")]
+    assert len(errors) == 1, err
+    return errors[0]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--exp", "E9"], "unknown experiment 'E9'"),
+        (["--env", "FetchPsh"], "unknown environment 'FetchPsh'"),
+        (["--num-env", "4"], "unrecognized arguments: --num-env"),
+        (["--set", "replay.alpah=0.5"], "unknown option 'replay.alpah'"),
+        (["--set", "replay.alpha"], "expected KEY=VALUE"),
+        (["--num-envs", "0"], "'num_envs': must be >= 1"),
+        (["--epochs", "-2"], "'epochs': must be >= 1"),
+        (["--batch-size", "12.5"], "'batch_size': must be an integer"),
+        (["--cycles", "ten"], "'cycles_per_epoch': must be an integer"),
+        (["--batch-size", "5000", "--set", "replay.capacity=3000"], "larger than the buffer can hold"),
+        (["--num-envs", "200", "--set", "replay.capacity=3000"], "cannot hold one cycle"),
+        (["--sweep", "network.hidden=64,128"], "shape-defining.*separate run"),
+        (["--sweep", "replay.alpha=0.5,2"], "alpha"),
+        (["--set", "env.max_stepp=0.2"], "max_stepp"),
+        (["--resume"], "--resume needs --out"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(capsys, no_training, argv, message):
+    line = error_line(capsys, argv if "--env" in argv else ["--env", "PointReach", *argv])
+    assert re.search(message, line), line
+
+
+def test_memory_error_says_how_much(capsys, no_training):
+    line = error_line(capsys, ["--env", "PointReach", "--set", "replay.capacity=10000000000"])
+    need = float(line.split("needs ")[1].split(" GiB")[0])
+    # 1e10 steps / T = 30 episodes x (31 x (obs 4 + ag 2) + 30 x (goal 2 + action 2)) float32: 380 GiB
+    assert 300 < need < 450, line
+    assert "lower replay.capacity" in line
+
+
+def test_out_folder_holding_another_run(capsys, no_training, tmp_path):
+    saved = cfg.from_dict(cfg.merge(cfg.merge(cfg.load_preset("E1"), cfg.load_preset("cpu")), {"env": "PointReach"}))
+    (tmp_path / run.CONFIG_FILE).write_text(cfg.dumps(saved))
+    line = error_line(capsys, ["--env", "PointReach", "--out", str(tmp_path)])
+    assert "holds a different run" in line and "replay.kind" in line and "--resume" in line
+    line = error_line(capsys, ["--env", "PointReach", "--out", str(tmp_path), "--resume"])
+    assert "holds a different run" in line
+    line = error_line(capsys, ["--exp", "E1", "--env", "PointReach", "--out", str(tmp_path)])
+    assert "holds this run already; pass --resume" in line
+
+
+def test_num_envs_must_divide_over_the_devices(tmp_path):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "phes_jax.run", "--env", "PointReach", "--num-envs", "3", "--dry-run"],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert "'num_envs': 3 does not divide over the 2 devices" in proc.stderr
+
+
+def test_dry_run_prints_the_resolved_config_and_says_cpu(capsys):
+    assert run.main(["--env", "PointReach", "--set", "replay.alpha=0.3", "--dry-run"]) == 0
+    out = capsys.readouterr()
+    assert "running on the CPU with the small CPU default" in out.err
+    assert "replay.alpha = 0.3  (traced)" in out.out
+    assert "num_envs = 8" in out.out  # the CPU default
+
+
+def cli(out, *extra, cache):
+    return [sys.executable, "-m", "phes_jax.run", *TINY, "--out", str(out), "--compile-cache", str(cache), *extra]
+
+
+def learning_columns(rows):
+    return [{k: v for k, v in r.items() if not k.startswith("time/")} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A complete tiny run (its compiled epoch lands in a cache the other runs reuse)."""
+    base = tmp_path_factory.mktemp("cli")
+    out, cache = base / "full", base / "xla"
+    proc = subprocess.run(cli(out, cache=cache), capture_output=True, text=True, cwd=base, env=FAST_ENV, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, cache, proc
+
+
+@pytest.mark.slow
+def test_a_run_writes_every_output(finished):
+    out, _, proc = finished
+    for name in [run.CONFIG_FILE, runlog.JSONL, runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    for seed in (0, 1):
+        assert list((out / runlog.TB / f"seed_{seed}").glob("events.out.tfevents.*"))
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["4", "6"]
+    rows = runlog.read_rows(out)
+    assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in range(1, 7) for s in (0, 1)]
+    needed = {
+        "eval/success", "train/success", "train/critic_loss", "train/actor_loss", "train/q_mean",
+        "train/td_abs_mean", "replay/priority_mean", "replay/priority_max", "replay/ess", "replay/is_weight_min",
+        "replay/is_weight_max", "train/env_steps", "train/updates", "time/sps", "time/wall_s",
+    }  # fmt: skip
+    assert needed <= set(rows[0])
+    with open(out / runlog.CSV) as f:
+        assert len(f.read().strip().splitlines()) == 1 + len(rows)
+    summary = json.loads((out / run.SUMMARY_FILE).read_text())
+    final = summary["final"]["eval/success"]
+    assert final["mean"] == pytest.approx(np.mean([r["eval/success"] for r in rows if r["epoch"] == 6]))
+    assert final["ci95"][0] <= final["mean"] <= final["ci95"][1]
+    assert summary["params"]["actor"] > 0 and summary["sps_median"] > 0 and summary["wall_time_s"] > 0
+    assert json.loads((out / run.CONFIG_FILE).read_text())["env"] == "PointReach"
+    assert "final eval success" in proc.stderr
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
+    reference, cache, _ = finished
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        cli(out, cache=cache), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path, env=FAST_ENV
+    )
+    deadline = time.time() + 300
+    while len(runlog.read_rows(out)) < 6 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = {r["epoch"] for r in runlog.read_rows(out)}
+    assert 3 <= max(done) < 6, f"the kill should land mid-run, after epoch 3; epochs written: {sorted(done)}"
+    resumed = subprocess.run(
+        cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming" in resumed.stderr
+    rows = runlog.read_rows(out)
+    assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in range(1, 7) for s in (0, 1)]
+    # the resumed run continues exactly where the checkpoint left off
+    assert learning_columns(rows) == learning_columns(runlog.read_rows(reference))
+    with open(out / runlog.CSV) as f:
+        assert len(f.read().strip().splitlines()) == 1 + len(rows)
+
+
+@pytest.mark.slow
+def test_non_finite_loss_stops_with_the_epoch_and_quantity(finished, tmp_path):
+    _, cache, _ = finished
+    out = tmp_path / "diverged"
+    # a discount of 3e16 without target smoothing or return clipping overflows float32 within a few epochs
+    diverge = ["--set", "ddpg.gamma=3e16", "--set", "ddpg.polyak=0", "--set", "ddpg.clip_return=inf"]
+    argv = cli(out, "--checkpoint-every", "1", *diverge, cache=cache)
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    line = [x for x in proc.stderr.splitlines() if "stopped:" in x]
+    assert len(line) == 1, proc.stderr[-3000:]
+    match = re.search(r"stopped: epoch (\d+): (.*) \(seed \d\); the last good checkpoint \(epoch (\d+)\)", line[0])
+    assert match, line[0]
+    bad_epoch, what, kept = int(match.group(1)), match.group(2), int(match.group(3))
+    assert bad_epoch >= 2 and kept == bad_epoch - 1
+    assert "non-finite" in what or "loss" in what
+    # metrics and checkpoints hold the good epochs only
+    assert {r["epoch"] for r in runlog.read_rows(out)} == set(range(1, bad_epoch))
+    assert max(int(p.name) for p in (out / "checkpoints").iterdir()) == kept
+
+
+@pytest.mark.slow
+def test_fetch_reach_end_to_end(tmp_path):
+    out = tmp_path / "reach"
+    argv = [
+        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2",
+        "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
+        "--set", "network.hidden=32", "--out", str(out), "--compile-cache", "off",
+    ]  # fmt: skip
+    # (MJX code generated without LLVM optimisation runs slower than it compiles faster)
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in [run.CONFIG_FILE, runlog.JSONL, runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
+        assert (out / name).is_file(), name
+    rows = runlog.read_rows(out)
+    assert len(rows) == 1 and 0.0 <= rows[0]["eval/success"] <= 1.0
+    assert rows[0]["train/env_steps"] == 2 * 50
