@@ -22,6 +22,9 @@ Per-update time is the median over repeats of (scan time / steps). Variants:
   fused elementwise products and sums instead of batched matmuls (``attention_impl``);
 * ``attn_e32_matched``: embed 32, ff 64, size-matched head.
 
+Order: ``full`` and ``update`` at batch 4096 for every variant, then ``full``
+at 256, 1024 and 8192; the JSON is rewritten after every run, so a run cut
+short keeps what it measured. ``--variants`` / ``--batches`` select a subset.
 ``--small`` (a CPU check of the script) times ``full`` only, at batch 64, for
 one variant per code path (``SMALL_VARIANTS``).
 
@@ -60,12 +63,12 @@ def _matched(**changes):
 # name -> (env sizes and obs_tokens -> NetworkConfig)
 VARIANTS = {
     "mlp": lambda sizes: networks.NetworkConfig(),
-    "attn": lambda sizes: ATTENTION,
     "attn_matched": _matched(),
+    "attn": lambda sizes: ATTENTION,
     "attn_matched_fold": _matched(fold_goal_projection=True),
-    "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
     "attn_matched_bcast": _matched(attention_impl="broadcast"),
     "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
+    "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
 }
 # --small keeps one variant per code path (the others compile the same code at other sizes).
 SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast")
@@ -134,6 +137,30 @@ def time_update(
     return {"compile_s": compile_s, "ms_per_update": float(np.median(times)), "ms_repeats": times}
 
 
+def plan(small: bool, batches: tuple[int, ...] | None) -> list[tuple[int, str]]:
+    """``(batch, measure)`` runs in order: the target batch 4096 first (``full``, then ``update``),
+    then ``full`` at the other batches, so a run cut short keeps the headline numbers."""
+    if small:
+        return [(b, "full") for b in batches or (64,)]
+    batches = batches or (4096, 256, 1024, 8192)
+    return [(batches[0], "full"), (batches[0], "update")] + [(b, "full") for b in batches[1:]]
+
+
+def table(result: dict) -> str:
+    """The printed summary: ms per update and the ratio to the MLP at the same batch and measure."""
+    ms = {(r["variant"], r["batch"], r["measure"]): r["ms_per_update"] for r in result["results"]}
+    lines = [
+        f"{result['device_kind']} ({result['platform']}), jax {result['jax']}, {result['env']}, ms per update",
+        f"{'variant':22s} {'params':>8s} {'batch':>6s} {'measure':>7s} {'ms':>8s} {'/mlp':>6s}",
+    ]
+    for (name, batch, measure), value in sorted(ms.items(), key=lambda kv: (kv[0][2], kv[0][1])):
+        mlp = ms.get(("mlp", batch, measure))
+        ratio = f"{value / mlp:6.2f}" if mlp else f"{'-':>6s}"
+        params = result["variants"][name]["params"]["total"]
+        lines.append(f"{name:22s} {params:8d} {batch:6d} {measure:>7s} {value:8.3f} {ratio}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument(
@@ -143,15 +170,17 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--out", type=Path, required=True, help="folder for bench_agent.json (bench_agent_small.json)")
     p.add_argument("--env", default="FetchPush", help="env whose sizes and obs_tokens are used")
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="subset of the variants (default: all)")
+    p.add_argument("--batches", nargs="+", type=int, help="batch sizes, the first one also timed as 'update'")
     args = p.parse_args(argv)
 
     small = args.small
-    batches = (64,) if small else (256, 1024, 4096, 8192)
     steps, repeats = (3, 3) if small else (50, 10)
-    measures = ("full",) if small else ("update", "full")  # small: one compile per variant
+    runs = plan(small, tuple(args.batches) if args.batches else None)
+    names = tuple(args.variants) if args.variants else (SMALL_VARIANTS if small else tuple(VARIANTS))
     env = envs.make(args.env)
     sizes = dict(obs_size=env.observation_size, goal_size=env.goal_size, action_size=env.action_size)
-    configs = variants({**sizes, "obs_tokens": env.obs_tokens}, SMALL_VARIANTS if small else tuple(VARIANTS))
+    configs = variants({**sizes, "obs_tokens": env.obs_tokens}, names)
 
     result = {
         "benchmark": "bench_agent",
@@ -165,44 +194,41 @@ def main(argv: list[str] | None = None) -> None:
         "env": args.env,
         "sizes": sizes,
         "steps_per_call": steps,
-        "measures": measures,
         "repeats": repeats,
+        "plan": runs,
         "variants": {},
         "results": [],
     }
+    agents = {}
     for name, config in configs.items():
         nets = networks.make_networks(config, obs_tokens=env.obs_tokens, **sizes)
         agent = ddpg.make_agent(ddpg.DDPGConfig(), nets, **sizes)
         # Initialised with rbg keys: their initialisers compile much faster than threefry's on the CPU.
-        init = jax.jit(agent.init)
+        agents[name] = (agent, jax.jit(agent.init))
         actor, critic = jax.eval_shape(lambda: networks.init_params(nets, jax.random.key(0)))
         counts = {"actor": networks.param_count(actor), "critic": networks.param_count(critic)}
         counts["total"] = counts["actor"] + counts["critic"]
         result["variants"][name] = {"network": dataclasses.asdict(config), "params": counts}
-        for batch in batches:
-            for measure in measures:
-                r = time_update(agent, init, batch, steps, repeats, measure == "full", sizes)
-                result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
-                print(f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
-                      f"(compile {r['compile_s']:.1f} s)", flush=True)
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / ("bench_agent_small.json" if small else "bench_agent.json")
+    for batch, measure in runs:
+        for name, (agent, init) in agents.items():
+            r = time_update(agent, init, batch, steps, repeats, measure == "full", sizes)
+            result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
+            path.write_text(json.dumps(result, indent=2))  # after every run: a cut-short run keeps its numbers
+            print(
+                f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
+                f"(compile {r['compile_s']:.1f} s)",
+                flush=True,
+            )
 
     ms = {(r["variant"], r["batch"], r["measure"]): r["ms_per_update"] for r in result["results"]}
     result["ratio_to_mlp"] = {
-        f"{v}/{b}/{m}": ms[(v, b, m)] / ms[("mlp", b, m)] for (v, b, m) in ms if v != "mlp"
+        f"{v}/{b}/{m}": ms[(v, b, m)] / ms[("mlp", b, m)] for (v, b, m) in ms if v != "mlp" and ("mlp", b, m) in ms
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / ("bench_agent_small.json" if small else "bench_agent.json")
     path.write_text(json.dumps(result, indent=2))
-
-    print(f"\n{result['device_kind']} ({result['platform']}), jax {result['jax']}, {args.env}, ms per update")
-    print(f"{'variant':22s} {'params':>8s} {'batch':>6s} {'update':>8s} {'full':>8s} {'full/mlp':>9s}")
-    for name in configs:
-        for batch in batches:
-            update = f"{ms[(name, batch, 'update')]:8.3f}" if "update" in measures else f"{'-':>8s}"
-            print(
-                f"{name:22s} {result['variants'][name]['params']['total']:8d} {batch:6d} {update} "
-                f"{ms[(name, batch, 'full')]:8.3f} {ms[(name, batch, 'full')] / ms[('mlp', batch, 'full')]:9.2f}"
-            )
+    print("\n" + table(result))
     print(f"wrote {path}")
 
 
