@@ -67,7 +67,7 @@ class PointReach(GoalEnv):
         goal = jax.random.uniform(k2, (2,), minval=-a, maxval=a)
         vel = jnp.zeros(2)
         obs = self._obs(pos, vel, goal)
-        zero = jnp.zeros(())
+        zero = jnp.zeros((), jnp.float32)
         return State(
             pipeline_state=None,
             obs=obs,

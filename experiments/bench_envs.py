@@ -126,14 +126,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for bench_envs.json")
     p.add_argument("--original-python", help="python of the side env with gymnasium-robotics 1.4.2")
     p.add_argument("--original-seconds", type=float, default=10.0)
-    p.add_argument("--no-presets", action="store_true", help="skip the FetchPush physics presets")
+    p.add_argument("--tasks", nargs="+", choices=TASKS, help="tasks to time (default: all; --small: Reach, Push)")
+    p.add_argument("--batches", nargs="+", type=int, help="batch sizes (default 256 1024 4096 16384; --small: 4)")
+    p.add_argument("--presets", nargs="*", choices=sorted(PRESETS), help="FetchPush presets to time (default: all)")
     args = p.parse_args(argv)
     if args.original_python and not Path(args.original_python).exists():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")
 
     small = args.small
-    tasks = ("FetchReach", "FetchPush") if small else TASKS
-    batches = (4,) if small else (256, 1024, 4096, 16384)
+    tasks = args.tasks or (("FetchReach", "FetchPush") if small else TASKS)
+    batches = args.batches or ((4,) if small else (256, 1024, 4096, 16384))
+    presets = PRESETS if args.presets is None else {k: PRESETS[k] for k in args.presets}
+    args.out.mkdir(parents=True, exist_ok=True)
+    suffix = "_x64" if jax.config.jax_enable_x64 else ""
+    path = args.out / f"bench_envs{suffix}.json"
     n_steps, repeats = (2, 2) if small else (50, 5)
     result = {
         "device": device_name(),
@@ -141,26 +147,31 @@ def main(argv: list[str] | None = None) -> None:
         "host_cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
         "n_steps_per_call": n_steps,
+        "x64": bool(jax.config.jax_enable_x64),
         "tasks": {},
         "presets": {},
     }
     for task in tasks:
         env = envs.make(task)
-        result["tasks"][task] = [time_steps(env, b, n_steps, repeats) for b in batches]
+        result["tasks"][task] = []
+        for b in batches:
+            result["tasks"][task].append(time_steps(env, b, n_steps, repeats))
+            path.write_text(json.dumps(result, indent=2))
         print(task, [f"{r['steps_per_s']:.0f}" for r in result["tasks"][task]], flush=True)
-    if not args.no_presets:
+    if presets:
         best_batch = batches[-1]
-        for name, overrides in PRESETS.items():
+        for name, overrides in presets.items():
             entry = {"overrides": overrides}
             entry["speed"] = time_steps(envs.make("FetchPush", **overrides), best_batch, n_steps, repeats)
             if not small:
                 entry["fidelity"] = preset_fidelity(overrides)
             result["presets"][name] = entry
+            path.write_text(json.dumps(result, indent=2))
             print("preset", name, f"{entry['speed']['steps_per_s']:.0f}", entry.get("fidelity", {}).get("worst"), flush=True)
     if args.original_python:
         orig = original_speed(args.original_python, 2.0 if small else args.original_seconds, list(tasks))
         result["original"] = orig
-        for task in tasks:
+        for task in [t for t in tasks if t in orig]:
             best = max(r["steps_per_s"] for r in result["tasks"][task])
             o = orig.get(task, {})
             result["tasks"][task + "_ratio"] = {
@@ -169,8 +180,6 @@ def main(argv: list[str] | None = None) -> None:
                 "vs_original_all_cores": best / o["vector_sps"] if o.get("vector_sps") else None,
             }
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "bench_envs.json"
     path.write_text(json.dumps(result, indent=2))
     print(f"\nwrote {path}  ({result['device']}, jax {result['jax']})")
     print(f"{'task':<20}" + "".join(f"{b:>12}" for b in batches) + "   compile_s")
@@ -182,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
         tag = "" if fid is None else ("  fidelity ok" if fid["passes"] else "  FAILS fidelity") + f" {fid['worst']}"
         print(f"preset {name:<22}{entry['speed']['steps_per_s']:>12.0f}{tag}")
     if "original" in result:
-        for task in tasks:
+        for task in [t for t in tasks if t in result["original"]]:
             r = result["tasks"][task + "_ratio"]
             print(f"{task:<20} original 1 core x{r['vs_original_single_core'] or float('nan'):.0f}, all cores x{r['vs_original_all_cores'] or float('nan'):.0f}")
 

@@ -277,7 +277,7 @@ class FetchEnv(GoalEnv):
             obs = obs.at[3:6].set(obj).at[6:9].set(obj - obs[0:3])
         goal = jnp.asarray(goal, jnp.float32)
         ag = self._achieved(obs)
-        zero = jnp.zeros(())
+        zero = jnp.zeros((), jnp.float32)
         return State(
             pipeline_state=data,
             obs=self._goal_obs(obs, goal),
