@@ -128,6 +128,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--original-seconds", type=float, default=10.0)
     p.add_argument("--tasks", nargs="+", choices=TASKS, help="tasks to time (default: all; --small: Reach, Push)")
     p.add_argument("--batches", nargs="+", type=int, help="batch sizes (default 256 1024 4096 16384; --small: 4)")
+    p.add_argument("--steps", type=int, default=20, help="env steps per timed call")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls (median reported)")
     p.add_argument("--presets", nargs="*", choices=sorted(PRESETS), help="FetchPush presets to time (default: all)")
     args = p.parse_args(argv)
     if args.original_python and not Path(args.original_python).exists():
@@ -140,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     suffix = "_x64" if jax.config.jax_enable_x64 else ""
     path = args.out / f"bench_envs{suffix}.json"
-    n_steps, repeats = (2, 2) if small else (50, 5)
+    n_steps, repeats = (2, 2) if small else (args.steps, args.repeats)
     result = {
         "device": device_name(),
         "jax": jax.__version__,

@@ -15,7 +15,7 @@ fi
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 quiet() { grep -v "import warp\|mujoco_warp"; }
 timeout 270 python3 -m experiments.bench_envs --out "$out" --tasks FetchPush FetchReach --batches 1024 16384 \
-  --presets iter10 sub10_iter10 --original-python .whl-ref/python --original-seconds 3 2>&1 | quiet
+  --steps 10 --presets iter10 sub10_iter10 --original-python .whl-ref/python --original-seconds 3 2>&1 | quiet
 timeout 100 python3 -m experiments.bench_replay --out "$out" --capacities 1e6 --batches 4096 --branchings 32,128 2>&1 | quiet
 timeout 90 python3 -m experiments.bench_agent --out "$out" --variants mlp attn_matched --batches 4096 256 2>&1 | quiet
 timeout 110 python3 -m experiments.bench_train --out "$out" --parts sps --envs 1024 2>&1 | quiet

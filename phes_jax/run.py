@@ -260,7 +260,7 @@ def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
     labels = [label for label, _ in cfg.point_hparams(plan.config)]
     if labels == [""]:
         return [("", plan.out)]
-    return [(label, plan.out / "points" / re.sub(r"[^\w.=-]+", "_", label)) for label in labels]
+    return [(label, plan.out / "points" / re.sub(r"[^\w.=+-]+", "_", label)) for label in labels]
 
 
 def _rows(metrics: dict[str, np.ndarray], epoch: int, point: int, seeds: int, timing: dict) -> list[dict]:
@@ -292,7 +292,7 @@ def _first_nonfinite(metrics: dict[str, np.ndarray], plan: Plan, epoch: int) -> 
     return None
 
 
-def _write_reports(plan: Plan, logs: dict[str, runlog.MetricsLog], extra: dict[str, Any]) -> dict[str, Any]:
+def _write_reports(plan: Plan, extra: dict[str, Any]) -> dict[str, Any]:
     summaries = {}
     for label, folder in _point_dirs(plan):
         rows = runlog.read_rows(folder)
@@ -371,7 +371,7 @@ def execute(plan: Plan) -> int:
         if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
-            _write_reports(plan, logs, extra)
+            _write_reports(plan, extra)
         bar.set_postfix(success=f"{float(np.mean(metrics[report.SUCCESS])):.3f}", sps=f"{timing['time/sps']:.0f}")
         bar.update(1)
     bar.close()
@@ -379,7 +379,7 @@ def execute(plan: Plan) -> int:
         log.close()
     checkpoints.close()
     if status == 0:
-        for label, summary in _write_reports(plan, logs, extra).items():
+        for label, summary in _write_reports(plan, extra).items():
             final = summary["final"][report.SUCCESS]
             reach = summary["first_reaching_0.9"][report.SUCCESS]["epoch"]
             print(

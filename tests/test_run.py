@@ -180,24 +180,36 @@ def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
 
 
 @pytest.mark.slow
-def test_non_finite_loss_stops_with_the_epoch_and_quantity(finished, tmp_path):
+def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(finished, tmp_path):
     _, cache, _ = finished
-    out = tmp_path / "diverged"
-    # a discount of 3e16 without target smoothing or return clipping overflows float32 within a few epochs
-    diverge = ["--set", "ddpg.gamma=3e16", "--set", "ddpg.polyak=0", "--set", "ddpg.clip_return=inf"]
+    out = tmp_path / "sweep"
+    # one seed x two sweep points: the same vmapped program as two seeds, so the cached compile serves.
+    # A discount of 3e16 without target smoothing or return clipping overflows float32 within a few epochs.
+    diverge = ["--seeds", "1", "--sweep", "ddpg.gamma=0.98,3e16", "--set", "ddpg.polyak=0", "--set", "ddpg.clip_return=inf"]
     argv = cli(out, "--checkpoint-every", "1", *diverge, cache=cache)
     proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600)
     assert proc.returncode == 1, proc.stderr[-3000:]
     line = [x for x in proc.stderr.splitlines() if "stopped:" in x]
     assert len(line) == 1, proc.stderr[-3000:]
-    match = re.search(r"stopped: epoch (\d+): (.*) \(seed \d\); the last good checkpoint \(epoch (\d+)\)", line[0])
+    match = re.search(
+        r"stopped: epoch (\d+): (.*) \(seed 0, sweep point ddpg.gamma=3e\+16\); the last good checkpoint \(epoch (\d+)\)",
+        line[0],
+    )
     assert match, line[0]
     bad_epoch, what, kept = int(match.group(1)), match.group(2), int(match.group(3))
     assert bad_epoch >= 2 and kept == bad_epoch - 1
     assert "non-finite" in what or "loss" in what
-    # metrics and checkpoints hold the good epochs only
-    assert {r["epoch"] for r in runlog.read_rows(out)} == set(range(1, bad_epoch))
     assert max(int(p.name) for p in (out / "checkpoints").iterdir()) == kept
+    # each point has its own files, holding the good epochs only
+    points = {p.name: runlog.read_rows(p) for p in (out / "points").iterdir()}
+    assert set(points) == {"ddpg.gamma=0.98", "ddpg.gamma=3e+16"}
+    for rows in points.values():
+        assert [(r["epoch"], r["seed"]) for r in rows] == [(e, 0) for e in range(1, bad_epoch)]
+    for name in points:
+        for file in [runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
+            assert (out / "points" / name / file).is_file(), (name, file)
+    assert points["ddpg.gamma=0.98"][0]["train/q_mean"] != points["ddpg.gamma=3e+16"][0]["train/q_mean"]
+    assert set(json.loads((out / run.SUMMARY_FILE).read_text())["points"]) == {"ddpg.gamma=0.98", "ddpg.gamma=3e+16"}
 
 
 @pytest.mark.slow
