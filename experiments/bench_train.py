@@ -55,6 +55,7 @@ TARGETS = {"to90_fetchpush_s": 120.0, "seeds5_over_seeds1": 2.0, "e3_over_e0_sps
 # slower code), so its figures say nothing about speed.
 SMALL = {
     "env": "PointReach",
+    "env.max_step": 0.2,
     "num_envs": 4,
     "epochs": 200,
     "cycles_per_epoch": 2,

@@ -7,11 +7,14 @@ import pytest
 from phes_jax import config as cfg
 from phes_jax import report, train
 
-# Test-sized E0 on PointReach. The baselines action penalty (ddpg.action_l2 = 1,
-# tuned for Fetch, where goals are a few steps away) keeps the point too slow to
-# cross the arena in 30 steps (eval success plateaus near 0.3), so it is off here.
+# Test-sized E0 on PointReach, with steps of 0.2 (the arena's diagonal in 15
+# steps of the 30). The baselines action penalty (ddpg.action_l2 = 1, tuned for
+# Fetch, where goals are a few steps away) keeps the point too slow to reach far
+# goals in time (eval success plateaus near 0.3 at steps of 0.1, 0.7 at 0.2), so
+# it is off here.
 POINT = {
     "env": "PointReach",
+    "env.max_step": 0.2,
     "num_envs": 16,
     "cycles_per_epoch": 5,
     "updates_per_cycle": 40,
@@ -24,7 +27,7 @@ POINT = {
     "network.ff_dim": 32,
     "ddpg.action_l2": 0.0,
 }
-LEARN_EPOCHS = 15  # E0 reached a seed-mean of 0.9 at epoch 10 when this was written
+LEARN_EPOCHS = 15  # E0 reached a seed-mean of 0.9 at epoch 8 when this was written
 # Cheaper XLA:CPU code generation: compiling dominates these tests, running them does not.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
