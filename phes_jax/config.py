@@ -36,7 +36,7 @@ import json
 import re
 import typing
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -241,10 +241,6 @@ def _fields(cls: type | None) -> dict[str, dataclasses.Field]:
     return {} if cls is None else {f.name: f for f in dataclasses.fields(cls) if f.init}
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
-
-
 def _build_keys() -> tuple[frozenset[str], frozenset[str]]:
     static, traced = set(_TOP_STATIC), set()
     for section, (static_cls, traced_cls) in SECTIONS.items():
@@ -266,24 +262,12 @@ _INT_RE = re.compile(r"^[+-]?\d+$")
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:
-    """Converts a JSON or command-line value to the field type ``hint``."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is Literal:
-        choices = args
-        if value not in choices:
-            raise ConfigError(f"invalid value for {key!r}: {value!r}; choose one of {list(choices)}")
-        return value
-    if type(None) in args:
-        if value is None or value in ("none", "null"):
-            return None
-        return _coerce(value, next(a for a in args if a is not type(None)), key)
-    if origin is tuple:
-        item = args[0] if args else Any
-        if isinstance(value, str):
-            value = [v for v in value.split(",") if v.strip()]
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"invalid value for {key!r}: expected a list, e.g. 256,256,256; got {value!r}")
-        return tuple(_coerce(v, item, key) for v in value)
+    """Converts a JSON or command-line value to the field type ``hint`` (bool, int, float or str).
+
+    Raises:
+      ConfigError: the value does not convert.
+      TypeError: a field of another type (the command line could not set it).
+    """
     if hint is bool:
         if isinstance(value, bool):
             return value
@@ -295,9 +279,9 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
             raise ConfigError(f"invalid value for {key!r}: must be an integer, got {value!r}")
         return int(value)
     if hint is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"invalid value for {key!r}: must be a number, got {value!r}")
         try:
-            if isinstance(value, bool):
-                raise ValueError
             return float(value)
         except (TypeError, ValueError):
             raise ConfigError(f"invalid value for {key!r}: must be a number, got {value!r}") from None
@@ -305,7 +289,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"invalid value for {key!r}: must be a string, got {value!r}")
         return value
-    return _literal(value) if isinstance(value, str) else value
+    raise TypeError(f"config field {key!r} has type {hint!r}; only bool, int, float and str fields can be configured")
 
 
 def _literal(text: str) -> Any:
@@ -337,7 +321,7 @@ def from_dict(data: Mapping[str, Any]) -> Config:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"unknown key(s) {unknown}; valid top-level keys: {sorted(known)}")
-    hints = _hints(Config)
+    hints = typing.get_type_hints(Config)
     top = {}
     for name in _TOP_STATIC:
         if name in data:
@@ -360,7 +344,7 @@ def from_dict(data: Mapping[str, Any]) -> Config:
                 f"unknown key(s) {[f'{section}.{b}' for b in bad]}; valid: "
                 f"{sorted(f'{section}.{n}' for n in (*s_fields, *t_fields))}"
             )
-        s_hints = _hints(static_cls)
+        s_hints = typing.get_type_hints(static_cls)
         kwargs = {n: _coerce(v, s_hints[n], f"{section}.{n}") for n, v in values.items() if n in s_fields}
         try:
             static[section] = static_cls(**kwargs)
@@ -404,17 +388,13 @@ def to_dict(config: Config) -> dict[str, Any]:
     out: dict[str, Any] = {name: getattr(config, name) for name in _TOP_STATIC}
     out["env_overrides"] = dict(config.env_overrides)
     for section in SECTIONS:
-        values = {n: _jsonable(getattr(getattr(config, section), n)) for n in _fields(SECTIONS[section][0])}
+        values = {n: getattr(getattr(config, section), n) for n in _fields(SECTIONS[section][0])}
         traced = getattr(config.hparams, section, None)
         if traced is not None:
             values.update({n: float(getattr(traced, n)) for n in _fields(SECTIONS[section][1])})
         out[section] = values
     out["sweep"] = {k: list(v) for k, v in config.sweep}
     return out
-
-
-def _jsonable(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value
 
 
 def dumps(config: Config) -> str:
