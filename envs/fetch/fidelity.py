@@ -23,7 +23,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.base import State
-from envs.fetch.env import FetchEnv
+from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA, FetchEnv
 
 REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "fetch_reference"
 PREFIX = {"FetchReach": "reach", "FetchPush": "push", "FetchSlide": "slide", "FetchPickAndPlace": "pick_and_place"}
@@ -143,6 +143,36 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
         "sequences": {n: jax.tree.map(lambda x, i=i: x[i], out) for i, n in enumerate(names)},
         "random": jax.tree.map(lambda x: x[k:], out),
     }
+
+
+def replay_mujoco(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, name: str) -> np.ndarray:
+    """Replays sequence ``name`` on the same MJCF with MuJoCo's C engine (float64), in numpy.
+
+    The control law is the original's (mocap re-based on the gripper body, finger
+    ``ctrl = qpos + a``, blocked fingers pinned then a forward pass), so comparing
+    this path with the original measures the reimplemented *model*; comparing the
+    MJX env's path with it measures the *engine* (MJX against MuJoCo C).
+
+    Returns:
+      ``[T + 1, 3]`` grip-site path.
+    """
+    fm, m = env.fm, env.fm.mj_model
+    p = PREFIX[env.name]
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
+    mujoco.mj_forward(m, d)
+    path = [d.site_xpos[fm.grip_site].copy()]
+    for a in np.clip(arrays[f"{p}/{name}/actions"], -1.0, 1.0):
+        if fm.finger_act.size:
+            d.ctrl[fm.finger_act] = d.qpos[fm.finger_qpos_adr] + (0.0 if env.config.block_gripper else a[3])
+        d.mocap_pos[0] = d.xpos[fm.gripper_body] + a[:3] * MAX_POS_DELTA
+        d.mocap_quat[0] = d.xquat[fm.gripper_body] + np.asarray(GRIPPER_QUAT)
+        mujoco.mj_step(m, d, nstep=env.config.n_substeps)
+        if env.config.block_gripper:
+            d.qpos[fm.finger_qpos_adr] = 0.0
+            mujoco.mj_forward(m, d)
+        path.append(d.site_xpos[fm.grip_site].copy())
+    return np.asarray(path)
 
 
 def compare(env: FetchEnv, arrays: dict[str, np.ndarray], run: dict) -> dict[str, dict[str, float]]:
