@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from phes_jax import config as cfg
+from phes_jax import train
 
 
 def small(**overrides):
@@ -31,10 +32,18 @@ def test_every_preset_is_valid_and_round_trips(name):
 
 def test_ablation_presets_differ_only_in_replay_and_network_kind():
     flat = {name: dict(cfg.flatten(cfg.load_preset(name))) for name in ("E0", "E1", "E2", "E3")}
-    for name, (replay_kind, network_kind) in {"E1": ("phes", "mlp"), "E2": ("her", "attention"), "E3": ("phes", "attention")}.items():
+    kinds = {"E1": ("phes", "mlp"), "E2": ("her", "attention"), "E3": ("phes", "attention")}
+    for name, (replay_kind, network_kind) in kinds.items():
         diff = {k for k in flat["E0"] if flat["E0"][k] != flat[name][k]} - {"description"}
-        assert diff == {k for k, v in (("replay.kind", replay_kind), ("network.kind", network_kind)) if flat["E0"][k] != v}
+        expected = {k for k, v in (("replay.kind", replay_kind), ("network.kind", network_kind)) if flat["E0"][k] != v}
+        # the attention presets may also set the head width that matches E0's parameter count
+        assert expected <= diff <= expected | ({"network.hidden"} if network_kind == "attention" else set())
         assert (flat[name]["replay.kind"], flat[name]["network.kind"]) == (replay_kind, network_kind)
+
+
+def test_attention_presets_match_the_mlp_parameter_count():
+    counts = {name: train.param_counts(train.make_train(cfg.from_dict(cfg.load_preset(name)))) for name in ("E0", "E2")}
+    assert abs(counts["E2"]["total"] - counts["E0"]["total"]) <= 0.05 * counts["E0"]["total"], counts
 
 
 def test_baselines_preset_reproduces_the_baselines_schedule():
