@@ -18,5 +18,5 @@ timeout ${ENVS_S:-170} python3 -m experiments.bench_envs --out "$out" --tasks Fe
   --steps 10 --presets iter10 --original-python .whl-ref/python --original-seconds 3 2>&1 | quiet
 timeout ${REPLAY_S:-70} python3 -m experiments.bench_replay --out "$out" --capacities 1e6 --batches 4096 --branchings 32,128 2>&1 | quiet
 timeout ${AGENT_S:-60} python3 -m experiments.bench_agent --out "$out" --variants mlp attn_matched --batches 4096 2>&1 | quiet
-timeout ${TRAIN_S:-0} python3 -m experiments.bench_train --out "$out" --parts sps --envs 1024 2>&1 | quiet
+[ "${TRAIN_S:-0}" -gt 0 ] && timeout "$TRAIN_S" python3 -m experiments.bench_train --out "$out" --parts sps --envs 1024 2>&1 | quiet
 ls -la "$out"
