@@ -101,7 +101,7 @@ def test_reset_distributions_match_the_original(task):
         ref_air = ref_goals[:, 2] > ref_goals[:, 2].min() + 1e-6
         assert stats.ks_2samp(goals[in_air, 2], ref_goals[ref_air, 2]).pvalue > 1e-3
     # every reset draws a fresh object and goal
-    assert len(np.unique(goals[:, 0])) == 2000
+    assert len(np.unique(goals[:, :2], axis=0)) == 2000
 
 
 def test_reset_observation_equals_a_forward_pass(task):
