@@ -20,7 +20,7 @@ test-quick: install
 	$(BIN)/python -m pytest -q -m "not slow"
 
 run: install
-	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/quickstart
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
 # Side environment with the original gymnasium-robotics 1.4.2 (needs mujoco <= 3.11).
 $(REF_VENV)/bin/python:
