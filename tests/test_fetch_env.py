@@ -73,7 +73,7 @@ def test_reset_distributions_match_the_original(task):
     env = fetch_env(task)
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 2000))
     goals = np.asarray(states.obs["desired_goal"])
-    ref_goals = _ref(task, "resets/goals")
+    ref_goals = _ref(task, "resets/goals").astype(np.float32)  # the env's precision, so ties match
     for i in range(3):
         if np.ptp(ref_goals[:, i]) > 0:
             assert stats.ks_2samp(goals[:, i], ref_goals[:, i]).pvalue > 1e-3, ("goal", i)
@@ -85,7 +85,7 @@ def test_reset_distributions_match_the_original(task):
     assert np.all(goals[:, :2] >= lo[:2] - 1e-6) and np.all(goals[:, :2] <= hi[:2] + 1e-6)
     if c.has_object:
         obj = np.asarray(states.obs["observation"][:, 3:5])
-        ref_obj = _ref(task, "resets/objects")
+        ref_obj = _ref(task, "resets/objects").astype(np.float32)
         for i in range(2):
             assert stats.ks_2samp(obj[:, i], ref_obj[:, i]).pvalue > 1e-3, ("object", i)
         d = np.linalg.norm(obj - grip[:2], axis=1)
