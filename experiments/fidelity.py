@@ -65,13 +65,13 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     overrides = parse_overrides(args.set)
     result = {"device": jax.devices()[0].device_kind, "overrides": overrides, "tasks": {}}
-    for task in args.tasks:
-        result["tasks"][task] = report(task, overrides)
-        print(task, json.dumps(result["tasks"][task]), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     suffix = "".join(f"_{k}-{v}" for k, v in overrides.items())
     path = args.out / f"fidelity{suffix}.json"
-    path.write_text(json.dumps(result, indent=2))
+    for task in args.tasks:
+        result["tasks"][task] = report(task, overrides)
+        path.write_text(json.dumps(result, indent=2))
+        print(task, json.dumps(result["tasks"][task]), flush=True)
     print(f"\nwrote {path}")
     print(f"{'task':<18}{'sequence':<14}{'grip MJX':>10}{'grip C':>10}{'fingers':>10}{'object end':>12}{'moved/orig':>16}")
     for task, r in result["tasks"].items():
