@@ -44,15 +44,15 @@ def puck_vertices(radius: float, half_height: float, sides: int) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class Physics:
-    """Physics options; the defaults are the original's."""
+    """Physics options (``FetchConfig`` holds their defaults, the original's)."""
 
-    n_substeps: int = 20
-    timestep: float = 0.002
-    iterations: int = 100
-    ls_iterations: int = 50
-    cone: str = "pyramidal"
-    floor_contact: bool = True
-    puck_sides: int = 16
+    n_substeps: int
+    timestep: float
+    iterations: int
+    ls_iterations: int
+    cone: str
+    floor_contact: bool
+    puck_sides: int
 
 
 @dataclasses.dataclass(frozen=True)
