@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-quick run bench reference reference-venv fidelity
+.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -14,10 +14,13 @@ install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[test]"
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not mjx_replay"
+
+test-fidelity: install
+	$(BIN)/python -m pytest -q -m mjx_replay tests/test_fetch_env.py
 
 test-quick: install
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)

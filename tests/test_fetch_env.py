@@ -119,6 +119,7 @@ def test_reset_observation_equals_a_forward_pass(task):
         assert np.allclose(obs[6:9], d.site_xpos[env.fm.object_site] - d.site_xpos[env.fm.grip_site], atol=1e-5)
 
 
+@pytest.mark.mjx_replay
 # -- observation layout ---------------------------------------------------------------------------
 def test_observation_slices_mean_what_the_original_means(task):
     """Replays the original's obs-layout run (object tossed and tumbling) and checks every slice."""
@@ -145,6 +146,7 @@ def test_observation_slices_mean_what_the_original_means(task):
     assert np.abs(ours[:, fvel] - ref("finger_qvel")).max() < 1e-3
 
 
+@pytest.mark.mjx_replay
 @pytest.mark.parametrize("task", ["FetchReach", "FetchPush"])
 def test_velocities_are_site_velocities_times_dt(task):
     """On our own states, velocity slices equal MuJoCo's site velocities (mj_objectVelocity) x 0.04."""
@@ -186,6 +188,7 @@ def test_free_space_model_follows_the_original(task):
 MJX_FREE_SPACE_BOUND = 20e-3
 
 
+@pytest.mark.mjx_replay
 def test_free_space_mjx_env_follows_the_original(task):
     env = fetch_env(task)
     arrays, _ = reference()
@@ -197,6 +200,7 @@ def test_free_space_mjx_env_follows_the_original(task):
         assert dev[name]["finger_max"] <= 2e-3, (name, dev[name])
 
 
+@pytest.mark.mjx_replay
 def test_gripper_opens_and_closes_like_the_original():
     env = fetch_env("FetchPickAndPlace")
     ours = fetch_run("FetchPickAndPlace")["sequences"]["free_gripper"]["obs"][:, 9:11]
@@ -207,6 +211,7 @@ def test_gripper_opens_and_closes_like_the_original():
     assert env.fm.finger_act.size == 2
 
 
+@pytest.mark.mjx_replay
 def test_scripted_push_moves_the_object_where_the_original_does():
     arrays, _ = reference()
     dev = fidelity.compare(fetch_env("FetchPush"), arrays, fetch_run("FetchPush"))["push"]
@@ -214,6 +219,7 @@ def test_scripted_push_moves_the_object_where_the_original_does():
     assert dev["object_final"] <= 0.02, dev
 
 
+@pytest.mark.mjx_replay
 def test_scripted_grasp_lifts_the_object_in_both():
     arrays, _ = reference()
     dev = fidelity.compare(fetch_env("FetchPickAndPlace"), arrays, fetch_run("FetchPickAndPlace"))["grasp"]
@@ -221,6 +227,7 @@ def test_scripted_grasp_lifts_the_object_in_both():
     assert dev["object_final"] <= 0.02, dev
 
 
+@pytest.mark.mjx_replay
 def test_slide_strike_sends_the_puck_sliding_as_in_the_original():
     arrays, _ = reference()
     dev = fidelity.compare(fetch_env("FetchSlide"), arrays, fetch_run("FetchSlide"))["strike"]
@@ -229,6 +236,7 @@ def test_slide_strike_sends_the_puck_sliding_as_in_the_original():
     assert dev["object_final"] <= 0.2 * dev["object_moved_ref"], dev
 
 
+@pytest.mark.mjx_replay
 # -- stability ------------------------------------------------------------------------------------
 def test_random_actions_stay_physical(task):
     env = fetch_env(task)
@@ -248,6 +256,7 @@ def test_random_actions_stay_physical(task):
         assert obj[..., 2].min() > 0.0
 
 
+@pytest.mark.mjx_replay
 def test_divergence_is_detected_and_reset():
     for task in ("FetchPush", "FetchReach"):
         env = fetch_env(task)
