@@ -9,8 +9,9 @@ Control, observation, reset and reward follow the original's
 * PickAndPlace's two position actuators get ``ctrl = finger qpos + a[3]``;
   Reach, Push and Slide ignore ``a[3]`` and pin both finger qpos to 0 after
   the substeps (then a forward pass, as the original's ``_step_callback``);
-* ``n_substeps`` physics steps per env step; as with ``mj_step``, positions in
-  the observation come from the forward pass of the last substep;
+* ``n_substeps`` physics steps per env step (``physics.substep``: ``mjx.step``
+  plus the C engine's weld reference term that MJX lacks); as with ``mj_step``,
+  positions in the observation come from the forward pass of the last substep;
 * site velocities are ``jac(site) @ qvel``, times ``dt = n_substeps * timestep``.
 
 A step whose state is not finite, or whose velocities exceed
@@ -29,6 +30,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
+from envs.fetch import physics
 from envs.fetch.model import CONES, FetchModel, Physics, build
 
 GRIPPER_QUAT = jnp.array([1.0, 0.0, 1.0, 0.0])
@@ -176,6 +178,7 @@ class FetchEnv(GoalEnv):
         check_tokens(self.obs_tokens, self.obs_tokens[-1].stop)
         self.tolerance = TOLERANCE[name]
         self.fm: FetchModel = build(config.xml, config.physics, config.gripper_extra_height)
+        physics.check_model(self.fm.mj_model)
         self.sys = mjx.put_model(self.fm.mj_model)
         self._data0 = mjx.put_data(self.fm.mj_model, self.fm.setup_data)
         self._initial_grip = jnp.asarray(self.fm.initial_grip, jnp.float32)
@@ -311,10 +314,12 @@ class FetchEnv(GoalEnv):
             mocap_quat=(data.xquat[body] + GRIPPER_QUAT)[None],
         )
         with jax.default_matmul_precision(self.config.matmul_precision):
-            data = jax.lax.fori_loop(0, self.config.n_substeps, lambda _, d: mjx.step(self.sys, d), data)
+            data = jax.lax.fori_loop(0, self.config.n_substeps, lambda _, d: physics.substep(self.sys, d), data)
             if self.config.block_gripper:
+                # the original's mj_forward after pinning; the next substep recomputes
+                # everything else, so only what the observation and mocap read is refreshed
                 data = data.replace(qpos=data.qpos.at[fm.finger_qpos_adr].set(0.0))
-                data = mjx.forward(self.sys, data)
+                data = mjx.com_pos(self.sys, mjx.kinematics(self.sys, data))
         return data
 
     def step(self, state: State, action: jax.Array) -> State:
