@@ -29,9 +29,8 @@ import numpy as np
 from mujoco import mjx
 
 from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
-from envs.fetch.model import CONES, FetchModel, Physics, build
+from envs.fetch.model import CONES, GRIPPER_QUAT, FetchModel, Physics, build
 
-GRIPPER_QUAT = jnp.array([1.0, 0.0, 1.0, 0.0])
 PRECISIONS = ("highest", "high", "default")
 MAX_POS_DELTA = 0.05
 CONTROL_DT = 0.04
