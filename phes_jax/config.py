@@ -197,17 +197,53 @@ class Config:
             f"{episode_length} steps = {need}; raise replay.capacity or lower num_envs",
         )
 
-    def validate_devices(self, num_devices: int) -> None:
-        """Checks that ``num_envs`` divides over the devices.
+    def validate_devices(self, num_devices: int) -> tuple[int, int]:
+        """Checks that the runs, or each run's env batches, divide over the devices.
+
+        The runs (sweep points x seeds) are split over the devices. When they
+        are fewer than the devices, each run gets ``num_devices // num_runs``
+        devices, over which its rollouts' env batches (``num_envs`` training
+        envs, ``eval_episodes`` test episodes) are split.
+
+        Args:
+          num_devices: devices the run is to use.
+
+        Returns:
+          ``(run_devices, env_devices)``, the shape of the device mesh: devices
+          the runs are split over, and devices each run's env batches are split over.
 
         Raises:
-          ConfigError: ``num_envs`` is not a multiple of ``num_devices``.
+          ConfigError: the runs divide neither over nor into ``num_devices``, or an
+            env batch does not divide over the devices of a run; the message names
+            the device counts that would work.
         """
-        _require(
-            self.num_envs % num_devices == 0,
-            "num_envs",
-            f"{self.num_envs} does not divide over the {num_devices} devices; use a multiple of {num_devices}",
-        )
+        problem = self._device_problem(num_devices)
+        if problem:
+            fits = ", ".join(str(n) for n in range(1, num_devices) if not self._device_problem(n))
+            raise ConfigError(f"{problem}, or --devices {fits}")
+        runs = self.num_runs
+        return (num_devices, 1) if runs >= num_devices else (runs, num_devices // runs)
+
+    def _device_problem(self, num_devices: int) -> str | None:
+        """Why the run cannot use ``num_devices`` devices (a ``validate_devices`` message), or None."""
+        runs = self.num_runs
+        what = f"{self.seeds} seed{'s' * (self.seeds != 1)}"
+        if self.sweep:
+            what = f"{runs} runs ({self.num_points} sweep points x {what})"
+        if runs % num_devices and num_devices % runs:
+            return (
+                f"invalid value for 'seeds': {what} divide neither over nor into the {num_devices} devices; "
+                f"use a number of runs that is a multiple or a divisor of {num_devices}"
+            )
+        per_run = max(num_devices // runs, 1)
+        for name in ("num_envs", "eval_episodes"):
+            value = getattr(self, name)
+            if value % per_run:
+                return (
+                    f"invalid value for {name!r}: {value} does not divide over the {per_run} devices of each run "
+                    f"({num_devices} devices for {what}); use a multiple of {per_run}"
+                )
+        return None
 
 
 _POSITIVE_INTS = (

@@ -1,13 +1,20 @@
 """``python -m phes_jax.run``: train one experiment on one task; every output in one folder.
 
     python -m phes_jax.run --exp E0|E1|E2|E3|baselines --env FetchPush --num-envs 256 \\
-        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--sweep replay.alpha=0.4,0.6 ...]
+        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--sweep replay.alpha=0.4,0.6 ...] \\
+        [--devices all|N] [--coordinator HOST:PORT --num-processes N --process-id I]
 
 The config is the experiment's preset (``experiments/presets/<exp>.json``),
 then on a machine without a GPU the small CPU preset (``cpu.json``; ``--size``
 decides), then the explicit flags and ``--set KEY=VALUE`` in order. Every input
 is checked before anything is compiled; a bad one prints one line on stderr
 and exits with status 2.
+
+The runs are split over ``--devices`` (all by default) and, when they are
+fewer than the devices, each run's env batches over the devices left over
+(``train.make_mesh``; docs/SCALING.md). Several hosts run one process each,
+joined by ``jax.distributed.initialize``; process 0 alone writes the outputs
+other than the checkpoints, which every process writes its part of.
 
 The run folder (``--out``) holds ``config.json``, ``checkpoints/`` and, per
 sweep point (the folder itself without a sweep, ``points/<label>/`` with one),
@@ -30,6 +37,7 @@ from typing import Any, Sequence
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from tqdm import tqdm
 
 from phes_jax import config as cfg
@@ -54,6 +62,12 @@ FLAGS = {
     "batch_size": "batch_size",
     "eval_episodes": "eval_episodes",
     "checkpoint_every": "checkpoint_every",
+}
+# environment variables the multi-process flags default to
+PROCESS_ENV = {
+    "coordinator": "JAX_COORDINATOR_ADDRESS",
+    "num_processes": "JAX_NUM_PROCESSES",
+    "process_id": "JAX_PROCESS_ID",
 }
 
 
@@ -148,7 +162,104 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="check everything, print the resolved config and the memory it needs, then exit without training",
     )
+    p.add_argument(
+        "--devices",
+        default="all",
+        metavar="all|N",
+        help="devices to train on (of every process): the runs (sweep points x seeds) are split over them, and "
+        "when they are fewer, each run's envs over the devices left over; the runs must be a multiple or a "
+        "divisor of N, and then num_envs and eval_episodes a multiple of N / runs (default: all)",
+    )
+    p.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="multi-process run: address of process 0, which every process connects to "
+        f"(default: ${PROCESS_ENV['coordinator']})",
+    )
+    p.add_argument(
+        "--num-processes",
+        default=None,
+        metavar="N",
+        help=f"multi-process run: number of processes, one per host (default: ${PROCESS_ENV['num_processes']})",
+    )
+    p.add_argument(
+        "--process-id",
+        default=None,
+        metavar="I",
+        help=f"multi-process run: this process's index, 0 to N-1 (default: ${PROCESS_ENV['process_id']})",
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join a multi-process run even when none of the three options above is given: jax.distributed "
+        "detects them from the cluster (SLURM, Open MPI, Kubernetes)",
+    )
     return p
+
+
+def _process_option(args: argparse.Namespace, name: str) -> str | None:
+    value = getattr(args, name)
+    return value if value is not None else os.environ.get(PROCESS_ENV[name]) or None
+
+
+def start_processes(args: argparse.Namespace) -> None:
+    """Joins a multi-process run (``jax.distributed.initialize``) when the options or the environment ask for one.
+
+    Must run before anything touches a JAX device.
+
+    Raises:
+      ConfigError: a process count or index that is no integer or out of range, or an
+        initialization that cannot tell the coordinator, the count or the index.
+    """
+    given = {name: _process_option(args, name) for name in PROCESS_ENV}
+    if not args.distributed and all(v is None for v in given.values()):
+        return
+    numbers = {}
+    for name in ("num_processes", "process_id"):
+        if given[name] is not None:
+            flag = "--" + name.replace("_", "-")
+            if not re.fullmatch(r"\d+", given[name].strip()):
+                raise cfg.ConfigError(f"{flag} must be a non-negative integer, got {given[name]!r}")
+            numbers[name] = int(given[name])
+    count, index = numbers.get("num_processes"), numbers.get("process_id")
+    if count is not None and count < 1:
+        raise cfg.ConfigError(f"--num-processes must be >= 1, got {count}")
+    if count is not None and index is not None and index >= count:
+        raise cfg.ConfigError(f"--process-id {index} is out of range for --num-processes {count}: use 0 to {count - 1}")
+    try:
+        jax.distributed.initialize(coordinator_address=given["coordinator"], num_processes=count, process_id=index)
+    except ValueError as e:
+        raise cfg.ConfigError(
+            f"cannot join the processes of the run: {e}; give --coordinator, --num-processes and --process-id "
+            f"(or ${', $'.join(PROCESS_ENV.values())})"
+        ) from e
+
+
+def select_devices(requested: str) -> list[jax.Device]:
+    """The devices ``--devices`` names: all, or the first ``N / processes`` of each process.
+
+    Raises:
+      ConfigError: not ``all`` or a positive integer, more devices than there are, or
+        a count that does not divide over the processes.
+    """
+    available = jax.devices()
+    if requested == "all":
+        return available
+    if not re.fullmatch(r"\d+", requested) or int(requested) < 1:
+        raise cfg.ConfigError(f"--devices must be 'all' or a positive integer, got {requested!r}")
+    n, processes = int(requested), jax.process_count()
+    if n > len(available):
+        raise cfg.ConfigError(
+            f"--devices {n}: only {len(available)} {available[0].platform} device(s) are available; use at most "
+            f"{len(available)}, or all"
+        )
+    if n % processes:
+        raise cfg.ConfigError(
+            f"--devices {n} does not divide over the {processes} processes; use a multiple of {processes}"
+        )
+    per_process = n // processes
+    return [d for p in range(processes) for d in [d for d in available if d.process_index == p][:per_process]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,9 +317,10 @@ def _differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 
 def _device_memory() -> tuple[int, str]:
-    stats = jax.devices()[0].memory_stats()
+    device = jax.local_devices()[0]
+    stats = device.memory_stats()
     if stats and "bytes_limit" in stats:
-        return int(stats["bytes_limit"]), f"{jax.devices()[0].device_kind} memory"
+        return int(stats["bytes_limit"]), f"{device.device_kind} memory (of one device)"
     return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "host memory (CPU backend)"
 
 
@@ -227,6 +339,9 @@ def prepare(args: argparse.Namespace) -> Plan:
     saved = json.loads(saved_path.read_text()) if saved_path and saved_path.is_file() else None
     if args.resume and out is None:
         raise cfg.ConfigError("--resume needs --out DIR, the folder of the run to continue")
+    if out is None and jax.process_count() > 1:
+        raise cfg.ConfigError("a multi-process run needs --out DIR, the same folder for every process")
+    devices = select_devices(args.devices)
     config = resolve_config(args, saved if args.resume else None)
     if out is None:
         out = Path("runs") / f"{Path(args.exp or 'E0').stem}-{config.env}-{datetime.now():%Y%m%d-%H%M%S}"
@@ -242,13 +357,13 @@ def prepare(args: argparse.Namespace) -> Plan:
             )
     elif out.exists() and any(out.iterdir()):
         raise cfg.ConfigError(f"--out {out} is not empty and holds no run; choose another --out")
-    trainer = train.make_train(config)
-    config.validate_devices(jax.device_count())
+    trainer = train.make_train(config, train.make_mesh(config, devices))
     memory = train.state_bytes(trainer)
     limit, where = _device_memory()
-    if memory["total"] > limit:
+    if memory["per_device"] > limit:
+        share = f", {_gib(memory['per_device'])} on each device" if memory["per_device"] < memory["total"] else ""
         raise cfg.ConfigError(
-            f"the train state needs {_gib(memory['total'])} (replay buffers {_gib(memory['buffer'])} for "
+            f"the train state needs {_gib(memory['total'])}{share} (replay buffers {_gib(memory['buffer'])} for "
             f"replay.capacity={config.replay.capacity} x {config.num_runs} runs) but the {where} is "
             f"{_gib(limit)}; lower replay.capacity, --seeds or the sweep"
         )
@@ -309,25 +424,32 @@ def _write_reports(plan: Plan, extra: dict[str, Any]) -> dict[str, Any]:
 def execute(plan: Plan) -> int:
     """Trains the planned run, writing every output; returns the exit status.
 
+    In a multi-process run every process trains its part of the runs and
+    writes its part of the checkpoints; process 0 alone writes the config,
+    metrics, plots and summaries.
+
     Returns:
       0 when every epoch ran; 1 when a non-finite loss or parameter stopped the run.
     """
     config, trainer = plan.config, plan.trainer
-    plan.out.mkdir(parents=True, exist_ok=True)
-    (plan.out / CONFIG_FILE).write_text(cfg.dumps(config) + "\n")
+    # every process has checked the run folder before process 0 writes to it
+    multihost_utils.sync_global_devices(f"{PROG}: checked {plan.out}")
+    primary = jax.process_index() == 0
+    if primary:
+        plan.out.mkdir(parents=True, exist_ok=True)
+        (plan.out / CONFIG_FILE).write_text(cfg.dumps(config) + "\n")
     started = time.perf_counter()
     points = _point_dirs(plan)
-    logs = {label: runlog.MetricsLog(folder) for label, folder in points}
+    logs = {label: runlog.MetricsLog(folder) for label, folder in points} if primary else {}
     checkpoints = Checkpoints(plan.out / "checkpoints")
     init, epoch_fn = train.batched(trainer)
-    keys, hparams = train.run_keys(config), cfg.batched_hparams(config)
     start, wall_before, compile_before = 0, 0.0, 0.0
     if plan.resume_from is not None:
-        state, meta = checkpoints.restore(plan.resume_from, jax.eval_shape(init, keys, hparams))
+        state, meta = checkpoints.restore(plan.resume_from, train.abstract_state(trainer))
         start, wall_before, compile_before = plan.resume_from, float(meta["wall_s"]), float(meta["compile_s"])
         print(f"{PROG}: resuming {plan.out} after epoch {start}", file=sys.stderr)
     else:
-        state = init(keys, hparams)
+        state = init(*train.run_inputs(trainer))
     for log in logs.values():
         log.truncate(start)
     compile_s = compile_before
@@ -339,9 +461,24 @@ def execute(plan: Plan) -> int:
         print(f"{PROG}: compiled one epoch in {took:.1f} s (or loaded it from the cache)", file=sys.stderr)
     counts = train.param_counts(trainer)
     steps_per_epoch = config.num_runs * trainer.steps_per_epoch
-    extra = {"params": counts, "compile_s": compile_s, "device": jax.devices()[0].device_kind}
+    mesh = trainer.mesh
+    extra = {
+        "params": counts,
+        "compile_s": compile_s,
+        "device": jax.devices()[0].device_kind,
+        "devices": mesh.size,
+        "processes": jax.process_count(),
+        "mesh": dict(mesh.shape),
+    }
     last_saved = plan.resume_from or 0
-    bar = tqdm(total=config.epochs, initial=start, desc=f"{config.env} epochs", unit="epoch", dynamic_ncols=True)
+    bar = tqdm(
+        total=config.epochs,
+        initial=start,
+        desc=f"{config.env} epochs",
+        unit="epoch",
+        dynamic_ncols=True,
+        disable=not primary,
+    )
     status = 0
     for epoch in range(start + 1, config.epochs + 1):
         t = time.perf_counter()
@@ -366,19 +503,20 @@ def execute(plan: Plan) -> int:
             "time/run_sps": steps_per_epoch / config.num_runs / epoch_s,
             "time/wall_s": wall,
         }
-        for p, (label, _) in enumerate(points):
-            logs[label].append(_rows(metrics, epoch, p, config.seeds, timing))
+        for p, log in enumerate(logs.values()):
+            log.append(_rows(metrics, epoch, p, config.seeds, timing))
         if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
-            _write_reports(plan, extra)
+            if primary:
+                _write_reports(plan, extra)
         bar.set_postfix(success=f"{float(np.mean(metrics[report.SUCCESS])):.3f}", sps=f"{timing['time/sps']:.0f}")
         bar.update(1)
     bar.close()
     for log in logs.values():
         log.close()
     checkpoints.close()
-    if status == 0:
+    if status == 0 and primary:
         for label, summary in _write_reports(plan, extra).items():
             final = summary["final"][report.SUCCESS]
             reach = summary["first_reaching_0.9"][report.SUCCESS]["epoch"]
@@ -396,21 +534,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns the exit status (2 for bad input, before any compilation)."""
     try:
         args = build_parser().parse_args(argv)
+        start_processes(args)
         plan = prepare(args)
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
-    config = plan.config
+    config, mesh = plan.config, plan.trainer.mesh
     device = jax.devices()[0]
     if _on_cpu():
         size = "the small CPU default (experiments/presets/cpu.json)" if args.size != "full" else "full size"
         print(f"{PROG}: no GPU found: running on the CPU with {size}", file=sys.stderr)
     else:
         print(f"{PROG}: running on {device.device_kind}", file=sys.stderr)
+    processes = f" of {jax.process_count()} processes" if jax.process_count() > 1 else ""
+    print(
+        f"{PROG}: {mesh.size} device(s){processes}: the runs split over {mesh.shape[train.RUNS]}, "
+        f"each run's envs over {mesh.shape[train.ENVS]}",
+        file=sys.stderr,
+    )
     print(f"{PROG}: config ({config.num_runs} runs: {config.num_points} points x {config.seeds} seeds):")
     print(cfg.describe(config))
     print(
-        f"{PROG}: train state {_gib(plan.memory['total'])} (replay buffers {_gib(plan.memory['buffer'])}); "
+        f"{PROG}: train state {_gib(plan.memory['total'])} (replay buffers {_gib(plan.memory['buffer'])}; "
+        f"{_gib(plan.memory['per_device'])} on each device); "
         f"{plan.trainer.steps_per_epoch} env steps per epoch per run; output folder {plan.out}"
     )
     if args.dry_run:

@@ -7,6 +7,9 @@ Loops, outermost first:
          and the progress bar run between calls, never inside.
   runs   ``jax.vmap`` over sweep points x seeds: one ``TrainState`` per run, each
          with its own PRNG key, buffer, networks, optimizers and normalizers.
+         The runs are split over the ``runs`` axis of the device mesh; each
+         run's rollouts split their env batch over its ``envs`` axis (devices
+         left over when the runs are fewer than the devices; ``make_mesh``).
   epoch  ``lax.scan`` over ``cycles_per_epoch`` cycles, then one batch of
          ``eval_episodes`` deterministic test episodes.
   cycle  reset all ``num_envs`` envs; ``lax.scan`` over the ``T`` rollout steps
@@ -24,15 +27,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
+from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 import envs
 from phes_jax import ddpg, networks, replay
-from phes_jax.config import Config, HParams
+from phes_jax.config import Config, HParams, batched_hparams
 from phes_jax.types import Episodes
 
 # Success is also reported at these looser distances (metres), the tolerances
@@ -46,6 +51,8 @@ NONFINITE = "train/nonfinite_params"
 # per-step env metrics logged (as train/<name>, the fraction of training env steps) when the env reports them;
 # "diverged": steps whose physics blew up and were reset by the env
 STEP_METRICS = ("diverged",)
+# device mesh axes: the vmapped runs, and the env batch of each run's rollouts
+RUNS, ENVS = "runs", "envs"
 
 
 @struct.dataclass
@@ -75,6 +82,7 @@ class Trainer:
 
     Attributes:
       config: the validated config.
+      mesh: the devices, with axes ``RUNS`` and ``ENVS`` (``make_mesh``).
       env: the task.
       networks: actor and critic modules.
       agent: the DDPG learner.
@@ -86,6 +94,7 @@ class Trainer:
     """
 
     config: Config
+    mesh: Mesh
     env: envs.GoalEnv
     networks: networks.Networks
     agent: ddpg.Agent
@@ -95,19 +104,43 @@ class Trainer:
     epoch: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
 
 
-def make_train(config: Config) -> Trainer:
-    """Builds the env, networks, agent and buffer of ``config`` and the pure ``init`` / ``epoch``.
+def make_mesh(config: Config, devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """The device mesh of ``config``: axis ``RUNS`` splits the runs, axis ``ENVS`` each run's env batches.
 
-    Nothing is compiled here. ``jax.vmap`` both functions to train several runs
-    at once (``batched``).
+    The runs take as many devices as divide them (all of them when the runs
+    are at least as many); the devices left over split the env batch of each
+    run's rollouts (``Config.validate_devices``). A run's devices are
+    neighbours in ``devices``.
 
     Args:
       config: a validated config.
+      devices: the devices to use, of every process (default: ``jax.devices()``).
+
+    Raises:
+      ConfigError: the runs or the env batches do not divide over the devices.
+    """
+    devices = jax.devices() if devices is None else list(devices)
+    shape = config.validate_devices(len(devices))
+    return Mesh(np.asarray(devices).reshape(shape), (RUNS, ENVS), axis_types=(AxisType.Auto, AxisType.Auto))
+
+
+def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
+    """Builds the env, networks, agent and buffer of ``config`` and the pure ``init`` / ``epoch``.
+
+    Nothing is compiled here. ``batched`` vmaps both functions over the runs
+    and places them on ``mesh``; ``epoch`` constrains its rollouts' env batch
+    to the mesh's ``ENVS`` axis.
+
+    Args:
+      config: a validated config.
+      mesh: from ``make_mesh``; default: the first device alone.
 
     Raises:
       ValueError: an unknown env or env override, or a config the stages reject.
     """
     config.validate()
+    mesh = make_mesh(config, jax.devices()[:1]) if mesh is None else mesh
+    env_split = NamedSharding(mesh, PartitionSpec(ENVS))
     env = envs.make(config.env, **config.env_kwargs)
     horizon = env.episode_length
     config.validate_for_env(horizon)
@@ -135,17 +168,21 @@ def make_train(config: Config) -> Trainer:
             updates=zero,
         )
 
+    def split_envs(batch: Any) -> Any:
+        """Splits a batch of envs (every leaf's leading axis) over the mesh's ``ENVS`` axis."""
+        return jax.lax.with_sharding_constraint(batch, env_split)
+
     def rollout(
         agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool
     ) -> tuple[Episodes, dict[str, jax.Array]]:
         """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them."""
         k_reset, k_steps = jax.random.split(rng)
-        first = jax.vmap(env.reset)(jax.random.split(k_reset, num))
+        first = split_envs(jax.vmap(env.reset)(split_envs(jax.random.split(k_reset, num))))
 
         def step(env_state, key):
             obs = env_state.obs
             action = agent.act(agent_state, obs["observation"], obs["desired_goal"], key, explore)
-            next_state = jax.vmap(env.step)(env_state, action)
+            next_state = split_envs(jax.vmap(env.step)(env_state, action))
             return next_state, (obs, action, {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics})
 
         last, (obs, action, step_metrics) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
@@ -217,6 +254,7 @@ def make_train(config: Config) -> Trainer:
 
     return Trainer(
         config=config,
+        mesh=mesh,
         env=env,
         networks=nets,
         agent=agent,
@@ -239,29 +277,63 @@ def run_keys(config: Config) -> jax.Array:
 
 
 def batched(trainer: Trainer) -> tuple[Callable, Callable]:
-    """Jitted, vmapped ``init(keys, hparams)`` and ``epoch(state)`` over all runs.
+    """Jitted, vmapped ``init(keys, hparams)`` and ``epoch(state)`` over all runs, on the trainer's mesh.
 
-    ``epoch`` donates its state argument: pass each returned state back in once.
+    Inputs and train states are split over the mesh's ``RUNS`` axis (their
+    leading axis); the metrics come back whole on every device, so that every
+    process can read them. ``epoch`` donates its state argument: pass each
+    returned state back in once.
     """
-    return jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(trainer.epoch), donate_argnums=0)
+    runs, whole = run_sharding(trainer), NamedSharding(trainer.mesh, PartitionSpec())
+    init = jax.jit(jax.vmap(trainer.init, spmd_axis_name=RUNS), in_shardings=runs, out_shardings=runs)
+    epoch = jax.jit(
+        jax.vmap(trainer.epoch, spmd_axis_name=RUNS),
+        in_shardings=runs,
+        out_shardings=(runs, whole),
+        donate_argnums=0,
+    )
+    return init, epoch
+
+
+def run_sharding(trainer: Trainer) -> NamedSharding:
+    """The sharding of every per-run array (leading axis: the runs): split over ``RUNS``."""
+    return NamedSharding(trainer.mesh, PartitionSpec(RUNS))
+
+
+def run_inputs(trainer: Trainer) -> tuple[jax.Array, HParams]:
+    """``run_keys`` and ``batched_hparams`` of the trainer's config, placed on its mesh for ``batched``'s init.
+
+    Every process computes the same values and places the parts its devices hold.
+    """
+    sharding = run_sharding(trainer)
+    host = jax.device_get((run_keys(trainer.config), batched_hparams(trainer.config)))
+    return jax.tree.map(lambda x: jax.make_array_from_callback(x.shape, sharding, lambda index: x[index]), host)
 
 
 def abstract_state(trainer: Trainer) -> TrainState:
-    """Shapes and dtypes of the vmapped train state of every run (nothing is allocated)."""
+    """Shapes, dtypes and shardings of the vmapped train state of every run (nothing is allocated)."""
     runs = trainer.config.num_runs
     keys = jax.ShapeDtypeStruct((runs, 2), jnp.uint32)
     hparams = jax.tree.map(lambda _: jax.ShapeDtypeStruct((runs,), jnp.float32), trainer.config.hparams)
-    return jax.eval_shape(jax.vmap(trainer.init), keys, hparams)
+    shapes = jax.eval_shape(jax.vmap(trainer.init), keys, hparams)
+    sharding = run_sharding(trainer)
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), shapes)
 
 
 def state_bytes(trainer: Trainer) -> dict[str, int]:
-    """Device bytes of the vmapped train state: ``{"total": ..., "buffer": ...}`` over all runs."""
+    """Bytes of the vmapped train state: ``{"total": ..., "buffer": ..., "per_device": ...}``.
+
+    ``total`` and ``buffer`` count all runs; ``per_device`` is what each device
+    holds (its share of the runs; a run split over the ``ENVS`` axis keeps
+    its whole state on each of its devices).
+    """
     state = abstract_state(trainer)
 
     def size(tree):
         return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
 
-    return {"total": size(state), "buffer": size(state.buffer)}
+    total = size(state)
+    return {"total": total, "buffer": size(state.buffer), "per_device": total // trainer.mesh.shape[RUNS]}
 
 
 def param_counts(trainer: Trainer) -> dict[str, int]:
@@ -272,14 +344,19 @@ def param_counts(trainer: Trainer) -> dict[str, int]:
 
 
 __all__ = [
+    "ENVS",
     "NONFINITE",
+    "RUNS",
     "TASK_TOLERANCES",
     "TrainState",
     "Trainer",
     "abstract_state",
     "batched",
+    "make_mesh",
     "make_train",
     "param_counts",
+    "run_inputs",
     "run_keys",
+    "run_sharding",
     "state_bytes",
 ]
