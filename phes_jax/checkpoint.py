@@ -49,7 +49,8 @@ class Checkpoints:
 
         Args:
           epoch: a step listed by ``latest_epoch``.
-          abstract_state: a pytree of ``jax.ShapeDtypeStruct`` (``jax.eval_shape`` of init).
+          abstract_state: a pytree of ``jax.ShapeDtypeStruct`` with shardings (``train.abstract_state``):
+            the state is restored onto those devices, whatever devices it was saved from.
 
         Returns:
           ``(state, meta)``.

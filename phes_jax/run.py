@@ -268,7 +268,7 @@ class Plan:
 
     Attributes:
       config: the resolved, validated config.
-      trainer: ``train.make_train(config)``.
+      trainer: ``train.make_train(config, mesh)``, on the devices of ``--devices``.
       out: the run folder.
       resume_from: epochs done at the checkpoint to resume from, or None for a fresh start.
       memory: ``train.state_bytes`` of the run.

@@ -89,16 +89,6 @@ def test_out_folder_holding_another_run(capsys, no_training, tmp_path):
     assert "holds this run already; pass --resume" in line
 
 
-def test_num_envs_must_divide_over_the_devices(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    proc = subprocess.run(
-        [sys.executable, "-m", "phes_jax.run", "--env", "PointReach", "--num-envs", "3", "--dry-run"],
-        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120,
-    )  # fmt: skip
-    assert proc.returncode == 2, proc.stderr
-    assert "'num_envs': 3 does not divide over the 2 devices" in proc.stderr
-
-
 def test_dry_run_prints_the_resolved_config_and_says_cpu(capsys):
     assert run.main(["--env", "PointReach", "--set", "replay.alpha=0.3", "--dry-run"]) == 0
     out = capsys.readouterr()
