@@ -39,7 +39,7 @@ import json
 import platform
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import jax
 import numpy as np
@@ -86,13 +86,16 @@ class Measured:
     Args:
       config: the run's config.
       compiler_options: XLA options for both compiles (``--small`` only).
+      devices: the devices to split the run over (``train.make_mesh``); default: the first device.
     """
 
-    def __init__(self, config: cfg.Config, compiler_options: dict[str, Any]):
+    def __init__(
+        self, config: cfg.Config, compiler_options: dict[str, Any], devices: Sequence[jax.Device] | None = None
+    ):
         self.config = config
-        self.trainer = train.make_train(config)
+        self.trainer = train.make_train(config, None if devices is None else train.make_mesh(config, devices))
         init, epoch = train.batched(self.trainer)
-        self.inputs = train.run_keys(config), cfg.batched_hparams(config)
+        self.inputs = train.run_inputs(self.trainer)
         t = time.perf_counter()
         self.init = init.lower(*self.inputs).compile(compiler_options=compiler_options)
         self.restart()
@@ -137,10 +140,16 @@ def scaled(base: cfg.Config, num_envs: int, preset_envs: int) -> dict[str, Any]:
 
 
 class Results:
-    """The JSON record, rewritten after every measurement."""
+    """The JSON record, rewritten after every measurement.
 
-    def __init__(self, path: Path, header: dict[str, Any]):
-        self.path, self.data = path, {**header, "sps": [], "seeds": [], "to90": []}
+    Args:
+      path: the JSON file.
+      header: what the record says about the machine and the arguments.
+      parts: names of the lists of measured rows.
+    """
+
+    def __init__(self, path: Path, header: dict[str, Any], parts: Sequence[str] = ("sps", "seeds", "to90")):
+        self.path, self.data = path, {**header, **{part: [] for part in parts}}
         self.write()
 
     def add(self, part: str, row: dict[str, Any]) -> None:
