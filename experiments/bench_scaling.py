@@ -44,7 +44,7 @@ from experiments.bench_train import SMALL, SMALL_COMPILE, Measured, Results, mak
 from phes_jax import config as cfg
 
 PARTS = ("runs", "envs")
-DEVICE_COUNTS = (1, 2, 4, 8)
+DEVICES = (1, 2, 4, 8)
 
 
 def measure(args, results: Results, part: str, config: cfg.Config, compiler_options: dict) -> None:
@@ -113,7 +113,7 @@ def main() -> None:
     args = p.parse_args()
     available = jax.device_count()
     try:
-        counts = [int(x) for x in args.devices.split(",")] if args.devices else [n for n in DEVICE_COUNTS if n <= available]
+        counts = [int(x) for x in args.devices.split(",")] if args.devices else [n for n in DEVICES if n <= available]
     except ValueError:
         p.error(f"--devices {args.devices!r}: expected comma-separated integers")
     if 1 not in counts or any(n < 1 or n > available for n in counts):

@@ -82,7 +82,8 @@ def assert_same_rows(rows: list[dict], reference: list[dict]) -> None:
     for row, ref in zip(rows, reference):
         assert row.keys() == ref.keys()
         for key in ref:
-            np.testing.assert_allclose(row[key], ref[key], rtol=RTOL, atol=ATOL, err_msg=f"{key}, epoch {row['epoch']}, seed {row['seed']}")
+            where = f"{key}, epoch {row['epoch']}, seed {row['seed']}"
+            np.testing.assert_allclose(row[key], ref[key], rtol=RTOL, atol=ATOL, err_msg=where)
 
 
 def mesh_of(folder: Path) -> dict:
