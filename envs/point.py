@@ -4,6 +4,8 @@ A point in the square ``[-arena, arena]^2`` moves by ``action * max_step`` per
 step (clipped to the square). Start and goal are drawn uniformly in the square,
 so without hindsight relabelling the sparse reward is almost never seen.
 Observation: ``[pos (2), last displacement (2)]``; achieved goal: ``pos``.
+With ``goal_box`` set, goals come from that box (``reset(rng)``) or from the
+rest of the square (``reset(rng, heldout=True)``); see ``envs.base``.
 """
 
 from __future__ import annotations
@@ -13,17 +15,38 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
+from envs.base import (
+    GoalEnv,
+    State,
+    Token,
+    check_goal_box,
+    check_heldout,
+    check_tokens,
+    region_xy,
+    register,
+    replace_config,
+    require,
+)
 
 
 @dataclasses.dataclass(frozen=True)
 class PointConfig:
-    """Constants of PointReach."""
+    """Constants of PointReach.
+
+    Attributes:
+      arena: half-width of the square the point and the goals live in.
+      max_step: largest move per step.
+      distance_threshold: success radius.
+      episode_length: steps per episode.
+      goal_box: ``(x_min, x_max, y_min, y_max)`` training region of the goals
+        (arena coordinates), the rest of the arena held out; ``None``: the whole arena.
+    """
 
     arena: float = 1.0
     max_step: float = 0.1
     distance_threshold: float = 0.1
     episode_length: int = 30
+    goal_box: tuple[float, float, float, float] | None = None
 
     def validate(self) -> None:
         require(self.arena > 0, "arena", f"must be > 0, got {self.arena}")
@@ -34,6 +57,7 @@ class PointConfig:
             "episode_length",
             f"must be a positive int, got {self.episode_length!r}",
         )
+        check_goal_box(self.goal_box, self.arena)
 
 
 class PointReach(GoalEnv):
@@ -59,12 +83,25 @@ class PointReach(GoalEnv):
     def _obs(self, pos, vel, goal):
         return {"observation": jnp.concatenate([pos, vel]), "achieved_goal": pos, "desired_goal": goal}
 
-    def reset(self, rng: jax.Array) -> State:
-        """Draws a start and a goal uniformly in the arena."""
+    def reset(self, rng: jax.Array, heldout=False) -> State:
+        """Draws a start uniformly in the arena and a goal in the arena, or in its training / held-out region.
+
+        Args:
+          rng: key.
+          heldout: with ``goal_box``: draw the goal outside the box (bool, or a traced bool).
+
+        Raises:
+          ValueError: ``heldout`` is asked for without a ``goal_box``.
+        """
         k1, k2 = jax.random.split(rng)
-        a = self.config.arena
+        c = self.config
+        a = c.arena
         pos = jax.random.uniform(k1, (2,), minval=-a, maxval=a)
-        goal = jax.random.uniform(k2, (2,), minval=-a, maxval=a)
+        check_heldout(c.goal_box, heldout)
+        if c.goal_box is None:
+            goal = jax.random.uniform(k2, (2,), minval=-a, maxval=a)
+        else:
+            goal = region_xy(k2, c.goal_box, a, heldout)
         vel = jnp.zeros(2)
         obs = self._obs(pos, vel, goal)
         zero = jnp.zeros((), jnp.float32)

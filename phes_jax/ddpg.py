@@ -137,6 +137,7 @@ class Agent:
     update_target: Callable[[AgentState], AgentState]
     td_error: Callable[[AgentState, Transition], jax.Array]
     update_normalizer: Callable[[AgentState, Transition], AgentState]
+    normalize: Callable[[AgentState, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
     networks: Networks
     config: DDPGConfig
 
@@ -172,6 +173,8 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
       * ``td_error(state, batch) -> |y - Q(s, a)| [B]``: no parameter changes.
       * ``update_normalizer(state, batch) -> state``: merges ``batch.obs`` and
         ``batch.goal`` into the running statistics.
+      * ``normalize(state, obs, goal) -> (obs_n, goal_n)``: raw inputs clipped and
+        normalised as the networks receive them.
 
     Raises:
       ValueError: invalid ``config`` or sizes that differ from the networks'.
@@ -209,8 +212,11 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
             hparams=hparams,
         )
 
+    def normalize(state: AgentState, obs: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return prep(state.obs_norm, obs), prep(state.goal_norm, goal)
+
     def act(state: AgentState, obs: jax.Array, goal: jax.Array, rng: jax.Array, explore: bool) -> jax.Array:
-        pi = actor.apply(state.online.actor, prep(state.obs_norm, obs), prep(state.goal_norm, goal))
+        pi = actor.apply(state.online.actor, *normalize(state, obs, goal))
         if not explore:
             return pi
         hp = state.hparams
@@ -221,7 +227,7 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
         return jnp.where(coin, random_action, noisy)
 
     def inputs(state: AgentState, batch: Transition) -> tuple[jax.Array, jax.Array, jax.Array]:
-        return prep(state.obs_norm, batch.obs), prep(state.goal_norm, batch.goal), prep(state.obs_norm, batch.next_obs)
+        return *normalize(state, batch.obs, batch.goal), prep(state.obs_norm, batch.next_obs)
 
     def td_target(state: AgentState, batch: Transition, goal: jax.Array, next_obs: jax.Array) -> jax.Array:
         hp = state.hparams
@@ -292,6 +298,7 @@ def make_agent(config: DDPGConfig, networks: Networks, *, obs_size: int, goal_si
         update_target=update_target,
         td_error=td_error,
         update_normalizer=update_normalizer,
+        normalize=normalize,
         networks=networks,
         config=config,
     )

@@ -376,6 +376,12 @@ def param_count(params: Any) -> int:
     return int(sum(x.size for x in jax.tree.leaves(params)))
 
 
+def goal_token_names(config: NetworkConfig, goal_size: int) -> list[str]:
+    """Names of the goal tokens in the order the attention sees them: ``goal[0]``, ... (and ``goal``)."""
+    names = [f"goal[{i}]" for i in range(goal_size)]
+    return names + ["goal"] if config.goal_tokens == "coordinates+goal" else names
+
+
 def attention_weights(module: nn.Module, params: Any, *inputs: jax.Array) -> jax.Array:
     """Attention weights of every cross-attention block of an actor or critic.
 

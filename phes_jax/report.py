@@ -17,14 +17,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 SUCCESS = "eval/success"
+# eval success on held-out goals (runs whose env has a goal_box; phes_jax.train.HELDOUT)
+HELDOUT_SUCCESS = "eval/heldout_success"
 TARGET = 0.9
 CURVES = ("success_vs_epochs.png", "success_vs_env_steps.png")
 
 
 def success_keys(rows: Sequence[dict[str, Any]]) -> list[str]:
-    """The eval success metrics present: ``eval/success`` first, then each tolerance."""
-    keys = sorted(k for k in rows[0] if k.startswith(SUCCESS + "@"))
-    return [SUCCESS, *keys]
+    """The eval success metrics present: ``eval/success`` first, then each tolerance, then the held-out ones."""
+    tolerances = sorted(k for k in rows[0] if k.startswith(SUCCESS + "@"))
+    heldout = sorted(k for k in rows[0] if k == HELDOUT_SUCCESS or k.startswith(HELDOUT_SUCCESS + "@"))
+    return [SUCCESS, *tolerances, *heldout]
+
+
+def success_label(key: str) -> str:
+    """A legend label of a success metric, e.g. ``success at 0.07 m, held-out goals``."""
+    name, _, tolerance = key.partition("@")
+    label = f"success at {tolerance} m" if tolerance else "success (task threshold)"
+    return label + (", held-out goals" if name == HELDOUT_SUCCESS else "")
 
 
 def by_epoch(rows: Sequence[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +88,7 @@ def plot_curves(rows: Sequence[dict[str, Any]], folder: Path, title: str) -> lis
         for i, key in enumerate(success_keys(rows)):
             _, v = by_epoch(rows, key)
             color = f"C{i}"
-            label = "success (task threshold)" if key == SUCCESS else f"success at {key.split('@')[1]} m"
-            ax.plot(x, v.mean(axis=1), color=color, label=f"{label}, mean of {v.shape[1]} seeds")
+            ax.plot(x, v.mean(axis=1), color=color, label=f"{success_label(key)}, mean of {v.shape[1]} seeds")
             ax.fill_between(x, v.min(axis=1), v.max(axis=1), color=color, alpha=0.2, linewidth=0)
             if v.shape[1] > 1:
                 ax.plot(x, v, color=color, alpha=0.35, linewidth=0.7)
@@ -140,4 +149,17 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
     Path(path).write_text(json.dumps(summary, indent=2) + "\n")
 
 
-__all__ = ["CURVES", "SUCCESS", "TARGET", "bootstrap_ci", "by_epoch", "first_reaching", "plot_curves", "summarize", "write_summary"]
+__all__ = [
+    "CURVES",
+    "HELDOUT_SUCCESS",
+    "SUCCESS",
+    "TARGET",
+    "bootstrap_ci",
+    "by_epoch",
+    "first_reaching",
+    "plot_curves",
+    "success_keys",
+    "success_label",
+    "summarize",
+    "write_summary",
+]

@@ -8,7 +8,8 @@ Loops, outermost first:
   runs   ``jax.vmap`` over sweep points x seeds: one ``TrainState`` per run, each
          with its own PRNG key, buffer, networks, optimizers and normalizers.
   epoch  ``lax.scan`` over ``cycles_per_epoch`` cycles, then one batch of
-         ``eval_episodes`` deterministic test episodes.
+         ``eval_episodes`` deterministic test episodes (``evaluate``; twice as
+         many, half with held-out goals, when the env has a ``goal_box``).
   cycle  reset all ``num_envs`` envs; ``lax.scan`` over the ``T`` rollout steps
          (``agent.act`` with exploration, ``env.step``) -> ``Episodes``;
          ``buffer.add`` (PHES insertion priorities from ``agent.td_error``);
@@ -43,6 +44,8 @@ TASK_TOLERANCES: dict[str, tuple[float, ...]] = {
     "FetchSlide": (0.20,),
 }
 NONFINITE = "train/nonfinite_params"
+# prefix of the eval metrics on held-out goals (envs with a goal_box): eval/heldout_success, ...
+HELDOUT = "eval/heldout_"
 # per-step env metrics logged (as train/<name>, the fraction of training env steps) when the env reports them;
 # "diverged": steps whose physics blew up and were reset by the env
 STEP_METRICS = ("diverged",)
@@ -83,6 +86,10 @@ class Trainer:
       init: ``init(rng, hparams: HParams) -> TrainState`` of one run.
       epoch: ``epoch(state) -> (state, metrics)`` of one run; ``metrics`` maps
         ``train/``, ``eval/`` and ``replay/`` names to scalars.
+      evaluate: ``evaluate(agent_state, rng) -> (metrics, episodes)``: the epoch's
+        deterministic test episodes and their ``eval/`` metrics. With a ``goal_box``
+        the first ``eval_episodes`` have training-region goals, the next
+        ``eval_episodes`` held-out goals, measured as ``eval/heldout_*``.
     """
 
     config: Config
@@ -93,6 +100,7 @@ class Trainer:
     steps_per_epoch: int
     init: Callable[[jax.Array, HParams], TrainState]
     epoch: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
+    evaluate: Callable[[ddpg.AgentState, jax.Array], tuple[dict[str, jax.Array], Episodes]]
 
 
 def make_train(config: Config) -> Trainer:
@@ -136,11 +144,15 @@ def make_train(config: Config) -> Trainer:
         )
 
     def rollout(
-        agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool
+        agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool, heldout: jax.Array | None = None
     ) -> tuple[Episodes, dict[str, jax.Array]]:
-        """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them."""
+        """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them.
+
+        ``heldout`` (``[num]`` bool) draws the goals of the marked episodes from the held-out region.
+        """
         k_reset, k_steps = jax.random.split(rng)
-        first = jax.vmap(env.reset)(jax.random.split(k_reset, num))
+        keys = jax.random.split(k_reset, num)
+        first = jax.vmap(env.reset)(keys) if heldout is None else jax.vmap(env.reset)(keys, heldout)
 
         def step(env_state, key):
             obs = env_state.obs
@@ -197,15 +209,29 @@ def make_train(config: Config) -> Trainer:
         )
         return new, metrics
 
+    def evaluate(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[dict[str, jax.Array], Episodes]:
+        n = config.eval_episodes
+        if env.has_heldout_goals:
+            test, _ = rollout(agent_state, rng, 2 * n, explore=False, heldout=jnp.arange(2 * n) >= n)
+            parts = {"eval/": slice(0, n), HELDOUT: slice(n, 2 * n)}
+        else:
+            test, _ = rollout(agent_state, rng, n, explore=False)
+            parts = {"eval/": slice(0, n)}
+        metrics = {}
+        for prefix, part in parts.items():
+            episodes = jax.tree.map(lambda x: x[part], test)
+            metrics[f"{prefix}success"] = final_success(episodes)
+            for tol in tolerances:
+                metrics[f"{prefix}success@{tol:g}"] = final_success(episodes, tol)
+            distance = envs.base.goal_distance(episodes.ag[:, -1], episodes.goal[:, -1])
+            metrics[f"{prefix}final_distance"] = jnp.mean(distance)
+        return metrics, test
+
     def epoch(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         state, per_cycle = jax.lax.scan(cycle, state, None, length=config.cycles_per_epoch)
         rng, k_eval = jax.random.split(state.rng)
-        test, _ = rollout(state.agent, k_eval, config.eval_episodes, explore=False)
         metrics = {k: jnp.mean(v) for k, v in per_cycle.items()}
-        metrics["eval/success"] = final_success(test)
-        for tol in tolerances:
-            metrics[f"eval/success@{tol:g}"] = final_success(test, tol)
-        metrics["eval/final_distance"] = jnp.mean(envs.base.goal_distance(test.ag[:, -1], test.goal[:, -1]))
+        metrics.update(evaluate(state.agent, k_eval)[0])
         metrics.update(buffer.stats(state.buffer, progress(state.updates)))
         metrics["train/env_steps"] = state.env_steps
         metrics["train/updates"] = state.updates
@@ -224,6 +250,7 @@ def make_train(config: Config) -> Trainer:
         steps_per_epoch=config.cycles_per_epoch * steps_per_cycle,
         init=init,
         epoch=epoch,
+        evaluate=evaluate,
     )
 
 
@@ -272,6 +299,7 @@ def param_counts(trainer: Trainer) -> dict[str, int]:
 
 
 __all__ = [
+    "HELDOUT",
     "NONFINITE",
     "TASK_TOLERANCES",
     "TrainState",

@@ -13,6 +13,10 @@ Control, observation, reset and reward follow the original's
   the observation come from the forward pass of the last substep;
 * site velocities are ``jac(site) @ qvel``, times ``dt = n_substeps * timestep``.
 
+With ``goal_box`` set, the goals' xy is drawn from that box of the goal range
+(``reset(rng)``) or from the rest of it (``reset(rng, heldout=True)``); the
+height is drawn as without it (see ``envs.base``).
+
 A step whose state is not finite, or whose velocities exceed
 ``max_qvel``, is replaced by a fresh reset of that env (same goal), counted
 in ``metrics["diverged"]``.
@@ -28,7 +32,18 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
+from envs.base import (
+    GoalEnv,
+    State,
+    Token,
+    check_goal_box,
+    check_heldout,
+    check_tokens,
+    region_xy,
+    register,
+    replace_config,
+    require,
+)
 from envs.fetch.model import CONES, FetchModel, Physics, build
 
 GRIPPER_QUAT = jnp.array([1.0, 0.0, 1.0, 0.0])
@@ -62,6 +77,10 @@ class FetchConfig:
     Task constants are those of the original's ``__init__``; ``n_substeps * timestep``
     must stay the original's 0.04 s control period. ``iterations``, ``ls_iterations``,
     ``cone``, ``floor_contact``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
+    ``goal_box`` (``(x_min, x_max, y_min, y_max)`` in metres from the centre of the
+    goal range, within ``[-target_range, target_range]``) restricts the training
+    goals' xy to that box and holds the rest of the range out for evaluation;
+    ``None`` (the original) draws them from the whole range.
     """
 
     xml: str
@@ -86,6 +105,7 @@ class FetchConfig:
     puck_sides: int = 16
     max_qvel: float = 1e3
     matmul_precision: str = "highest"
+    goal_box: tuple[float, float, float, float] | None = None
 
     def validate(self) -> None:
         """Raises ``ConfigError`` naming the first invalid field."""
@@ -110,6 +130,7 @@ class FetchConfig:
         )
         require(isinstance(self.puck_sides, int) and self.puck_sides >= 6, "puck_sides", "must be an int >= 6")
         require(len(self.target_offset) == 3, "target_offset", "must have 3 entries")
+        check_goal_box(self.goal_box, self.target_range)
         require(
             self.matmul_precision in PRECISIONS,
             "matmul_precision",
@@ -247,11 +268,19 @@ class FetchEnv(GoalEnv):
 
         return jax.lax.while_loop(invalid, draw, (rng, grip_xy))[1]
 
-    def sample_goal(self, rng: jax.Array) -> jax.Array:
-        """The original's ``_sample_goal``."""
+    def sample_goal(self, rng: jax.Array, heldout=False) -> jax.Array:
+        """The original's ``_sample_goal``; with ``goal_box``, xy from its training or held-out region.
+
+        Raises:
+          ValueError: ``heldout`` is asked for without a ``goal_box``.
+        """
         c = self.config
         k1, k2, k3 = jax.random.split(rng, 3)
-        goal = self._initial_grip + jax.random.uniform(k1, (3,), minval=-c.target_range, maxval=c.target_range)
+        offset = jax.random.uniform(k1, (3,), minval=-c.target_range, maxval=c.target_range)
+        check_heldout(c.goal_box, heldout)
+        if c.goal_box is not None:
+            offset = offset.at[:2].set(region_xy(jax.random.fold_in(k1, 1), c.goal_box, c.target_range, heldout))
+        goal = self._initial_grip + offset
         if not c.has_object:
             return goal
         goal = goal + jnp.asarray(c.target_offset, jnp.float32)
@@ -290,11 +319,16 @@ class FetchEnv(GoalEnv):
             },
         )
 
-    def reset(self, rng: jax.Array) -> State:
-        """Fresh object position (object tasks) and goal, from the setup state."""
+    def reset(self, rng: jax.Array, heldout=False) -> State:
+        """Fresh object position (object tasks) and goal, from the setup state.
+
+        Args:
+          rng: key.
+          heldout: with ``goal_box``: draw the goal from the held-out region (bool, or a traced bool).
+        """
         k_obj, k_goal, k_next = jax.random.split(rng, 3)
         xy = self.sample_object_xy(k_obj) if self.config.has_object else None
-        return self.reset_to(xy, self.sample_goal(k_goal), k_next)
+        return self.reset_to(xy, self.sample_goal(k_goal, heldout), k_next)
 
     # -- step ---------------------------------------------------------------------
     def physics_step(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
