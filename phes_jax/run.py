@@ -57,7 +57,7 @@ FLAGS = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are ``ConfigError`` (one line, exit 2 in ``main``)."""
 
     def error(self, message: str):
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"CPU default: without a GPU (--size auto) the preset is scaled down by {cfg.PRESET_DIR / 'cpu.json'}:\n"
         f"  {json.dumps(cpu)}\n"
     )
-    p = _Parser(
+    p = Parser(
         prog=f"python -m {PROG}",
         description="Train DDPG + HER / PHES (E0-E3) on an MJX Fetch task; every output goes to one run folder.",
         epilog=epilog,
@@ -200,7 +200,8 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
     return cfg.from_dict(data)
 
 
-def _differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+def differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """``"key: saved A, now B"`` for every dotted key whose value differs between config dicts ``a`` and ``b``."""
     fa, fb = dict(cfg.flatten(a)), dict(cfg.flatten(b))
     return [f"{k}: saved {fa.get(k)!r}, now {fb.get(k)!r}" for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
 
@@ -231,7 +232,7 @@ def prepare(args: argparse.Namespace) -> Plan:
     if out is None:
         out = Path("runs") / f"{Path(args.exp or 'E0').stem}-{config.env}-{datetime.now():%Y%m%d-%H%M%S}"
     if saved is not None:
-        diff = _differences(saved, cfg.to_dict(config))
+        diff = differences(saved, cfg.to_dict(config))
         if not args.resume:
             what = "a different run (" + "; ".join(diff) + ")" if diff else "this run already"
             raise cfg.ConfigError(f"--out {out} holds {what}; pass --resume to continue it or choose another --out")

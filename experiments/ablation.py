@@ -1,0 +1,433 @@
+"""The E0-E3 ablation grid: one ``phes_jax.run`` process per (task, experiment), results copied for the report.
+
+    python -m experiments.ablation [--grid experiments/ablation.json] [--tasks FetchPush,FetchSlide]
+        [--exps E0,E2] [--controls E1-alpha0,baselines] [--only main|controls] [--dry-run]
+
+The grid file (``experiments/ablation.json``) names the seeds, the main
+experiments (presets ``E0`` ... ``E3``), the settings of each task (config keys,
+identical for every main experiment of a task) and the controls. A control is
+a preset with extra config keys (``set``, for all its tasks, and per task),
+applied after the task's settings unless ``"task_settings": false``; a
+``workers`` entry (``baselines`` only) sets the OpenAI baselines schedule of
+that many MPI workers (``baselines_schedule``).
+
+Every selected pair runs as ``python -m phes_jax.run --exp EXP --env TASK
+--seeds N --size full --set KEY=VALUE ... --out RUNS/TASK/NAME`` (the seeds
+vmapped in one process), one after the other. A pair whose results folder
+``RESULTS/TASK/NAME`` already holds a ``summary.json`` made with the same config
+is skipped; one made with another config is reported as stale and not rerun
+(delete the folder to rerun it); a run folder left by an interrupted run is
+resumed. After a run its ``metrics.jsonl``, ``metrics.csv``, ``config.json``
+and ``summary.json`` are copied to the results folder (checkpoints, buffers and
+TensorBoard files stay in the run folder); for an attention network the
+attention weights of its last checkpoint too (``experiments.attention_plot``).
+
+Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
+experiments and ``--controls`` controls (comma-separated names, or ``all``);
+without either, everything runs; naming one group leaves the other out unless
+it is named too. ``--only main`` / ``--only controls`` is all of one group.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import envs
+from phes_jax import config as cfg
+from phes_jax import run, runlog
+
+PROG = "experiments.ablation"
+ROOT = Path(__file__).resolve().parents[1]
+GRID = ROOT / "experiments" / "ablation.json"
+RUNS = Path("runs") / "ablation"
+RESULTS = ROOT / "experiments" / "results" / "ablation"
+MAIN = "main"
+CONTROL = "control"
+RESULT_FILES = (runlog.JSONL, runlog.CSV, run.CONFIG_FILE, run.SUMMARY_FILE)  # summary last: it marks a pair done
+ATTENTION_FILE = "attention.json"
+# OpenAI baselines HER, per MPI worker (DESIGN 6; experiments/presets/baselines.json is 19 workers)
+ENVS_PER_WORKER = 2
+BATCH_PER_WORKER = 256
+TEST_EPISODES_PER_WORKER = 20
+CAPACITY_PER_WORKER = 1_000_000
+GRID_KEYS = {"description", "seeds", "experiments", "tasks", "controls"}
+CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings"}
+TODO, RESUME, DONE, STALE = "todo", "resume", "done", "stale"
+
+
+def baselines_schedule(workers: int) -> dict[str, int]:
+    """The config keys of OpenAI baselines HER with ``workers`` MPI workers.
+
+    Each worker runs 2 envs, samples a batch of 256 (the gradients are averaged,
+    i.e. one batch of ``256 * workers``), plays 10 test rollouts of 2 envs and
+    keeps a buffer of 1e6 transitions; cycles (50), updates per cycle (40) and
+    everything else are the ``baselines`` preset's.
+
+    Raises:
+      ConfigError: ``workers`` is not a positive int.
+    """
+    if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+        raise cfg.ConfigError(f"invalid value for 'workers': must be a positive int, got {workers!r}")
+    return {
+        "num_envs": ENVS_PER_WORKER * workers,
+        "batch_size": BATCH_PER_WORKER * workers,
+        "eval_episodes": TEST_EPISODES_PER_WORKER * workers,
+        "replay.capacity": CAPACITY_PER_WORKER * workers,
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Control:
+    """A control run of the grid.
+
+    Attributes:
+      name: its name (the results folder under each task).
+      exp: the preset it starts from.
+      about: what it isolates (shown in the report).
+      settings: ``task -> ((config key, value), ...)`` for each of its tasks, its
+        ``set`` keys first, then the task's own (a ``workers`` entry expanded).
+      task_settings: whether the grid's task settings apply first.
+    """
+
+    name: str
+    exp: str
+    about: str
+    settings: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]
+    task_settings: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """A checked grid file.
+
+    Attributes:
+      seeds: seeds of every run.
+      experiments: the main experiments (presets).
+      tasks: ``(task, ((config key, value), ...))`` in the file's order.
+      controls: the controls in the file's order.
+      description: the file's description.
+    """
+
+    seeds: int
+    experiments: tuple[str, ...]
+    tasks: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]
+    controls: tuple[Control, ...]
+    description: str = ""
+
+    @property
+    def task_names(self) -> list[str]:
+        """The tasks, in the file's order."""
+        return [t for t, _ in self.tasks]
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One (task, name) pair of the grid: a ``phes_jax.run`` command and its folders.
+
+    Attributes:
+      task: the env.
+      name: the main experiment (``E0`` ...) or the control's name.
+      exp: the preset.
+      group: ``"main"`` or ``"control"``.
+      seeds: seeds vmapped in the run.
+      settings: ``(config key, value)`` pairs, applied in order with ``--set``.
+    """
+
+    task: str
+    name: str
+    exp: str
+    group: str
+    seeds: int
+    settings: tuple[tuple[str, Any], ...]
+
+    @property
+    def argv(self) -> list[str]:
+        """The ``phes_jax.run`` arguments, without ``--out``."""
+        argv = ["--exp", self.exp, "--env", self.task, "--seeds", str(self.seeds), "--size", "full"]
+        for key, value in self.settings:
+            text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+            argv += ["--set", f"{key}={text}"]
+        return argv
+
+    def folder(self, base: Path) -> Path:
+        """``base/task/name``: the job's folder under a runs or results directory."""
+        return Path(base) / self.task / self.name
+
+
+def _settings(data: Any, where: str) -> tuple[tuple[str, Any], ...]:
+    if not isinstance(data, Mapping):
+        raise cfg.ConfigError(f"{where}: expected a mapping of config keys to values, got {data!r}")
+    return tuple(data.items())
+
+
+def _names(data: Any, where: str) -> list[str]:
+    if not (isinstance(data, list) and all(isinstance(x, str) for x in data)):
+        raise cfg.ConfigError(f"{where}: expected a list of names, got {data!r}")
+    return data
+
+
+def parse_grid(data: Mapping[str, Any]) -> Grid:
+    """Checks a grid file's content (see the module docstring).
+
+    Raises:
+      ConfigError: an unknown field, task, experiment or preset, a control task
+        that is not a grid task, a name used twice, or ``workers`` outside ``baselines``.
+    """
+    unknown = sorted(set(data) - GRID_KEYS)
+    if unknown:
+        raise cfg.ConfigError(f"grid: unknown field(s) {unknown}; valid: {sorted(GRID_KEYS)}")
+    seeds = data.get("seeds")
+    if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
+        raise cfg.ConfigError(f"grid: 'seeds' must be a positive int, got {seeds!r}")
+    experiments = _names(data.get("experiments"), "grid: 'experiments'")
+    for exp in experiments:
+        cfg.load_preset(exp)
+    tasks = data.get("tasks")
+    if not (isinstance(tasks, Mapping) and tasks):
+        raise cfg.ConfigError(f"grid: 'tasks' must map task names to their settings, got {tasks!r}")
+    for task in tasks:
+        if task not in envs.base.REGISTRY:
+            raise cfg.ConfigError(f"grid: unknown task {task!r}; available: {sorted(envs.base.REGISTRY)}")
+    controls = []
+    for name, spec in (data.get("controls") or {}).items():
+        where = f"grid: control {name!r}"
+        if name in experiments:
+            raise cfg.ConfigError(f"{where}: the name is a main experiment's; rename the control")
+        if not isinstance(spec, Mapping):
+            raise cfg.ConfigError(f"{where}: expected a mapping, got {spec!r}")
+        bad = sorted(set(spec) - CONTROL_KEYS)
+        if bad:
+            raise cfg.ConfigError(f"{where}: unknown field(s) {bad}; valid: {sorted(CONTROL_KEYS)}")
+        exp = spec.get("exp")
+        if not isinstance(exp, str):
+            raise cfg.ConfigError(f"{where}: 'exp' must name a preset, got {exp!r}")
+        cfg.load_preset(exp)
+        common = _settings(spec.get("set", {}), f"{where} 'set'")
+        per_task = spec.get("tasks")
+        if not (isinstance(per_task, Mapping) and per_task):
+            raise cfg.ConfigError(f"{where}: 'tasks' must map its tasks to their extra settings, got {per_task!r}")
+        settings = []
+        for task, extra in per_task.items():
+            if task not in tasks:
+                raise cfg.ConfigError(f"{where}: task {task!r} is not a grid task ({list(tasks)})")
+            extra = dict(_settings(extra, f"{where} task {task!r}"))
+            if "workers" in extra:
+                if exp != "baselines":
+                    raise cfg.ConfigError(f"{where}: 'workers' sets the baselines schedule; use it with exp 'baselines'")
+                extra = {**baselines_schedule(extra.pop("workers")), **extra}
+            settings.append((task, common + tuple(extra.items())))
+        task_settings = spec.get("task_settings", True)
+        if not isinstance(task_settings, bool):
+            raise cfg.ConfigError(f"{where}: 'task_settings' must be true or false, got {task_settings!r}")
+        controls.append(Control(name, exp, str(spec.get("about", "")), tuple(settings), task_settings))
+    return Grid(
+        seeds=seeds,
+        experiments=tuple(experiments),
+        tasks=tuple((task, _settings(s, f"grid: task {task!r}")) for task, s in tasks.items()),
+        controls=tuple(controls),
+        description=str(data.get("description", "")),
+    )
+
+
+def load_grid(path: Path = GRID) -> Grid:
+    """Reads and checks a grid file.
+
+    Raises:
+      ConfigError: unreadable or invalid.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise cfg.ConfigError(f"grid file {path}: {e}") from e
+    return parse_grid(data)
+
+
+def jobs(grid: Grid) -> list[Job]:
+    """Every pair of the grid: per task its main experiments, then its controls."""
+    out = []
+    for task, settings in grid.tasks:
+        for exp in grid.experiments:
+            out.append(Job(task, exp, exp, MAIN, grid.seeds, settings))
+        for control in grid.controls:
+            extra = dict(control.settings).get(task)
+            if extra is not None:
+                base = settings if control.task_settings else ()
+                out.append(Job(task, control.name, control.exp, CONTROL, grid.seeds, base + extra))
+    return out
+
+
+def _pick(given: str | None, valid: Sequence[str], what: str) -> list[str] | None:
+    """The names of a comma-separated option (``all``: every valid one); None if not given."""
+    if given is None:
+        return None
+    names = [n.strip() for n in given.split(",") if n.strip()]
+    if names == ["all"]:
+        return list(valid)
+    unknown = [n for n in names if n not in valid]
+    if unknown or not names:
+        raise cfg.ConfigError(f"unknown {what} {unknown or given!r}; the grid has {list(valid)} (or 'all')")
+    return names
+
+
+def select(
+    grid: Grid,
+    tasks: str | None = None,
+    exps: str | None = None,
+    controls: str | None = None,
+    only: str | None = None,
+) -> list[Job]:
+    """The jobs the command-line selection names (see the module docstring).
+
+    Raises:
+      ConfigError: an unknown name, or ``only`` contradicting ``exps`` / ``controls``.
+    """
+    picked_tasks = _pick(tasks, grid.task_names, "task(s)") or grid.task_names
+    picked_exps = _pick(exps, grid.experiments, "experiment(s)")
+    picked_controls = _pick(controls, [c.name for c in grid.controls], "control(s)")
+    if only == MAIN:
+        if picked_controls is not None:
+            raise cfg.ConfigError("--only main leaves the controls out; drop --controls or --only")
+        picked_exps, picked_controls = picked_exps or list(grid.experiments), []
+    elif only == "controls":
+        if picked_exps is not None:
+            raise cfg.ConfigError("--only controls leaves the main experiments out; drop --exps or --only")
+        picked_exps, picked_controls = [], picked_controls or [c.name for c in grid.controls]
+    elif picked_exps is None and picked_controls is None:
+        picked_exps, picked_controls = list(grid.experiments), [c.name for c in grid.controls]
+    names = set(picked_exps or []) | set(picked_controls or [])
+    return [j for j in jobs(grid) if j.task in picked_tasks and j.name in names]
+
+
+def resolve(job: Job) -> cfg.Config:
+    """The config ``phes_jax.run`` builds from the job's arguments (nothing is compiled).
+
+    Raises:
+      ValueError: the job's settings are not a valid config.
+    """
+    return run.resolve_config(run.build_parser().parse_args(job.argv), None)
+
+
+def check(job: Job) -> cfg.Config:
+    """``resolve``, and the env built with the job's overrides (which checks them; nothing is compiled).
+
+    Raises:
+      ValueError: the job's settings or env overrides are invalid.
+    """
+    config = resolve(job)
+    envs.make(config.env, **config.env_kwargs)
+    return config
+
+
+def state(job: Job, runs_dir: Path, results_dir: Path) -> tuple[str, list[str]]:
+    """Where a job stands: ``(state, differences)``.
+
+    ``done``: its results hold a ``summary.json`` made with the job's config;
+    ``stale``: they were made with another config (``differences`` lists the keys);
+    ``resume``: a run folder holds an unfinished run; ``todo``: nothing yet.
+    """
+    results = job.folder(results_dir)
+    if (results / run.SUMMARY_FILE).is_file():
+        planned = cfg.to_dict(resolve(job))
+        saved = json.loads((results / run.CONFIG_FILE).read_text())
+        diff = run.differences(saved, planned)
+        return (STALE, diff) if diff else (DONE, [])
+    if (job.folder(runs_dir) / run.CONFIG_FILE).is_file():
+        return RESUME, []
+    return TODO, []
+
+
+def copy_results(job: Job, runs_dir: Path, results_dir: Path) -> Path:
+    """Copies the run's metrics, config and summary into its results folder; returns the folder."""
+    source, target = job.folder(runs_dir), job.folder(results_dir)
+    target.mkdir(parents=True, exist_ok=True)
+    for name in RESULT_FILES:
+        shutil.copyfile(source / name, target / name)
+    return target
+
+
+def execute(job: Job, runs_dir: Path, results_dir: Path, resume: bool, python: str = sys.executable) -> int:
+    """Runs one job, copies its results and, for an attention network, its attention weights.
+
+    Returns:
+      The exit status of ``phes_jax.run`` (or of the attention extraction, if that failed).
+    """
+    out = job.folder(runs_dir)
+    command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
+    print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
+    status = subprocess.run(command).returncode
+    if status != 0:
+        return status
+    target = copy_results(job, runs_dir, results_dir)
+    if resolve(job).network.kind == "attention":
+        attention = [
+            python, "-m", "experiments.attention_plot", str(out),
+            "--out", str(target / ATTENTION_FILE), "--png", str(out / "attention.png"),
+        ]  # fmt: skip
+        print(f"{PROG}: {job.task} {job.name}: {shlex.join(attention)}", flush=True)
+        status = subprocess.run(attention).returncode
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser."""
+    p = run.Parser(
+        prog=f"python -m {PROG}",
+        description="Run the E0-E3 ablation grid (or part of it), one phes_jax.run per (task, experiment).",
+        allow_abbrev=False,
+    )
+    p.add_argument("--grid", default=str(GRID), help=f"grid file (default: {GRID.relative_to(ROOT)})")
+    p.add_argument("--tasks", help="comma-separated tasks (default: every task of the grid)")
+    p.add_argument("--exps", help="comma-separated main experiments, or 'all'")
+    p.add_argument("--controls", help="comma-separated controls, or 'all'")
+    p.add_argument("--only", choices=(MAIN, "controls"), help="every main experiment, or every control, only")
+    p.add_argument("--runs-dir", default=str(RUNS), help=f"run folders (default: {RUNS})")
+    p.add_argument(
+        "--results-dir", default=str(RESULTS), help=f"copied results (default: {RESULTS.relative_to(ROOT)})"
+    )
+    p.add_argument("--dry-run", action="store_true", help="list the selected pairs, their state and command; run nothing")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command; returns 0 when every selected pair is done, 1 otherwise, 2 for bad input."""
+    try:
+        args = build_parser().parse_args(argv)
+        grid = load_grid(Path(args.grid))
+        selected = select(grid, args.tasks, args.exps, args.controls, args.only)
+        runs_dir, results_dir = Path(args.runs_dir), Path(args.results_dir)
+        for job in selected:
+            check(job)
+        states = [state(job, runs_dir, results_dir) for job in selected]
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    for job, (where, diff) in zip(selected, states):
+        note = f" (made with another config: {'; '.join(diff)}; delete {job.folder(results_dir)} to rerun)" if diff else ""
+        print(f"{job.task:<18} {job.name:<15} {where:<7} phes_jax.run {shlex.join(job.argv)}{note}")
+    counts = {s: sum(w == s for w, _ in states) for s in (TODO, RESUME, DONE, STALE)}
+    print(f"{PROG}: {len(selected)} pairs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    if args.dry_run:
+        return 0
+    failed = [f"{job.task} {job.name} (stale)" for job, (where, _) in zip(selected, states) if where == STALE]
+    for job, (where, _) in zip(selected, states):
+        if where in (TODO, RESUME):
+            status = execute(job, runs_dir, results_dir, resume=where == RESUME)
+            if status != 0:
+                failed.append(f"{job.task} {job.name} (exit status {status})")
+    if failed:
+        print(f"{PROG}: not done: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    print(f"{PROG}: every selected pair is done; results in {results_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""Attention weights of a trained cross-attention actor (E2/E3): state tokens x goal tokens, per head.
+
+    python -m experiments.attention_plot RUN [--out RUN/attention.json] [--png PATH] [--episodes 16]
+
+Restores the last checkpoint of the run folder ``RUN`` (``phes_jax.checkpoint``),
+takes each seed's ``--episodes`` most recently stored episodes from its replay
+(observations and the goals they were played for, as the actor saw them in the
+last cycle), normalises them with that seed's running statistics and runs the
+actor on them. The weights of every cross-attention block, averaged over those
+observations, are written per seed to a small JSON file (the one the ablation
+report draws; no checkpoint is needed after this) and drawn, averaged over
+the seeds, as one heat map per block and head.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from phes_jax import config as cfg  # noqa: E402
+from phes_jax import networks, run, train  # noqa: E402
+from phes_jax.checkpoint import Checkpoints, latest_epoch  # noqa: E402
+
+PROG = "experiments.attention_plot"
+FILE = "attention.json"
+
+
+def restore(folder: Path) -> tuple[train.Trainer, train.TrainState, int]:
+    """The trainer and the train state of the run in ``folder`` at its last checkpoint.
+
+    Returns:
+      ``(trainer, state, epoch)``; ``state`` holds every run (seed) of the folder.
+
+    Raises:
+      ValueError: no run config, no checkpoint, a sweep, or a network without attention.
+    """
+    folder = Path(folder)
+    path = folder / run.CONFIG_FILE
+    if not path.is_file():
+        raise ValueError(f"{folder} holds no run ({run.CONFIG_FILE} is missing)")
+    config = cfg.from_dict(json.loads(path.read_text()))
+    if config.network.kind != "attention":
+        raise ValueError(f"{folder} trained network.kind={config.network.kind!r}, which has no attention")
+    if config.sweep:
+        raise ValueError(f"{folder} is a sweep; attention is read from runs of one grid point (its seeds)")
+    epoch = latest_epoch(folder / "checkpoints")
+    if epoch is None:
+        raise ValueError(f"{folder / 'checkpoints'} holds no checkpoint")
+    trainer = train.make_train(config)
+    checkpoints = Checkpoints(folder / "checkpoints")
+    try:
+        state, _ = checkpoints.restore(epoch, train.abstract_state(trainer))
+    finally:
+        checkpoints.close()
+    return trainer, state, epoch
+
+
+def recent_inputs(storage: Any, episodes: int) -> tuple[jax.Array, jax.Array]:
+    """Observations and goals of the ``episodes`` most recently stored episodes of one run's storage.
+
+    Returns:
+      ``(obs [episodes * T, obs_size], goal [episodes * T, goal_size])``.
+
+    Raises:
+      ValueError: the storage holds fewer episodes.
+    """
+    held = int(storage.size)
+    if held < episodes:
+        raise ValueError(f"the replay holds {held} episodes, fewer than the {episodes} asked for")
+    capacity = storage.obs.shape[0]
+    slots = (int(storage.ptr) - 1 - jnp.arange(episodes)) % capacity
+    obs = storage.obs[slots, :-1]
+    goal = storage.goal[slots]
+    return obs.reshape(-1, obs.shape[-1]), goal.reshape(-1, goal.shape[-1])
+
+
+def attention_record(trainer: train.Trainer, state: train.TrainState, epoch: int, episodes: int) -> dict[str, Any]:
+    """The actor's attention weights of every seed, averaged over its recent replay inputs.
+
+    Returns:
+      A JSON-able dict: ``weights`` ``[seeds][blocks][heads][state tokens][goal tokens]``
+      (each row sums to 1 over the goal tokens), the token names and where the inputs came from.
+    """
+    config = trainer.config
+    weights = []
+    for r in range(config.num_runs):
+        agent = jax.tree.map(lambda x: x[r], state.agent)
+        storage = jax.tree.map(lambda x: x[r], state.buffer.storage)
+        obs, goal = recent_inputs(storage, episodes)
+        inputs = trainer.agent.normalize(agent, obs, goal)
+        w = networks.attention_weights(trainer.networks.actor, agent.online.actor, *inputs)
+        weights.append(np.asarray(jnp.mean(w, axis=1), np.float64).round(6).tolist())
+    return {
+        "env": config.env,
+        "epoch": epoch,
+        "seeds": config.num_runs,
+        "observations_per_seed": episodes * trainer.env.episode_length,
+        "inputs": f"the {episodes} most recently stored episodes of each seed's replay, with their original goals",
+        "state_tokens": [t.name for t in trainer.env.obs_tokens],
+        "goal_tokens": networks.goal_token_names(config.network, trainer.env.goal_size),
+        "weights": weights,
+    }
+
+
+def plot_attention(record: dict[str, Any], path: Path, title: str) -> Path:
+    """Draws the seed-mean weights of ``record``: one heat map (state x goal tokens) per block and head."""
+    w = np.asarray(record["weights"], np.float64).mean(axis=0)  # [blocks, heads, S, G]
+    blocks, heads, s, g = w.shape
+    fig, axes = plt.subplots(
+        blocks,
+        heads,
+        figsize=(1.6 + 1.0 * g * heads, 1.2 + 0.32 * s * blocks),
+        dpi=120,
+        squeeze=False,
+        layout="constrained",
+    )
+    for b in range(blocks):
+        for h in range(heads):
+            ax = axes[b, h]
+            image = ax.imshow(w[b, h], vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
+            for i in range(s):
+                for j in range(g):
+                    ax.text(j, i, f"{w[b, h, i, j]:.2f}", ha="center", va="center", fontsize=6, color="w")
+            ax.set_xticks(range(g), record["goal_tokens"], fontsize=7)
+            ax.set_yticks(range(s), record["state_tokens"] if h == 0 else [], fontsize=7)
+            ax.set_title(f"block {b}, head {h}", fontsize=8)
+    fig.colorbar(image, ax=axes, fraction=0.02)
+    fig.suptitle(
+        f"{title}: actor attention at epoch {record['epoch']}\n"
+        f"mean over {record['seeds']} seeds x {record['observations_per_seed']} replay observations",
+        fontsize=8,
+    )
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return Path(path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command; returns 0, or 2 (one line on stderr) for a folder it cannot read."""
+    p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
+    p.add_argument("run", metavar="RUN", help="run folder of an E2/E3 (attention) run, with checkpoints")
+    p.add_argument("--out", help=f"the JSON to write (default: RUN/{FILE})")
+    p.add_argument("--png", help="the figure to write (default: the JSON's path with .png)")
+    p.add_argument("--episodes", type=int, default=16, help="recent replay episodes per seed (default: 16)")
+    args = p.parse_args(argv)
+    out = Path(args.out) if args.out else Path(args.run) / FILE
+    try:
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        trainer, state, epoch = restore(Path(args.run))
+        record = attention_record(trainer, state, epoch, args.episodes)
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=1) + "\n")
+    png = plot_attention(record, Path(args.png) if args.png else out.with_suffix(".png"), Path(args.run).name)
+    print(f"{PROG}: wrote {out} and {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
