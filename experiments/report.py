@@ -1,0 +1,625 @@
+"""Rebuilds the ablation report (``REPORT.md`` and its figures) from the committed result files alone.
+
+    python -m experiments.report [--results-dir experiments/results/ablation] [--grid experiments/ablation.json]
+
+Reads, for every ``RESULTS/<task>/<name>/``, ``metrics.jsonl``, ``summary.json``
+and ``config.json`` (and ``attention.json`` where present), as
+``experiments.ablation`` copies them; no GPU, run folder or checkpoint is
+needed, and a partial grid is reported as far as it goes, the pairs of the grid
+without results listed as not run. Statistics over seeds come from rliable:
+interquartile means (IQM) with 95% stratified-bootstrap percentile intervals,
+probabilities of improvement with their intervals; epochs and env steps to 90%
+are those of the seed-mean curve (``phes_jax.report.first_reaching``). The
+text states only what the numbers say (which intervals overlap, which side of
+0.5 an interval lies on); the conclusion is left to a hand-written section,
+which a rebuild keeps as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from rliable import library as rly  # noqa: E402
+from rliable import metrics  # noqa: E402
+
+from experiments import ablation, attention_plot  # noqa: E402
+from phes_jax import config as cfg  # noqa: E402
+from phes_jax import report as run_report  # noqa: E402
+from phes_jax import run, runlog  # noqa: E402
+
+PROG = "experiments.report"
+REPORT = "REPORT.md"
+REFERENCE = "E0"
+SANITY_TASKS = ("FetchReach",)  # reported, but left out of the across-task aggregates
+SUCCESS, HELDOUT, TARGET = run_report.SUCCESS, run_report.HELDOUT_SUCCESS, run_report.TARGET
+LEVEL = 0.95
+CONCLUSION_START = "<!-- conclusion: written by hand; python -m experiments.report keeps what stands between these markers -->"
+CONCLUSION_END = "<!-- end of conclusion -->"
+CONCLUSION_PLACEHOLDER = "_To be written by hand from the numbers above._"
+
+
+@dataclasses.dataclass(frozen=True)
+class Published:
+    """A published DDPG + HER result read off a learning curve.
+
+    Attributes:
+      workers: MPI workers of the published run (2 envs each).
+      epoch: the epoch read off.
+      success: median test success of the published seeds at that epoch.
+    """
+
+    workers: int
+    epoch: int
+    success: float
+
+
+# TianhongDai/hindsight-experience-replay (the PyTorch port of OpenAI baselines HER
+# run in issue 6's comparison): README, figures/results.png, median of 5 seeds, trained with
+# `mpirun -np 8` (FetchPush, FetchSlide) and `mpirun -np 16` (FetchPickAndPlace), per worker
+# 2 rollouts, batch 256, 50 cycles x 40 updates per epoch; values read off the figure.
+PUBLISHED = {
+    "FetchPush": Published(workers=8, epoch=20, success=0.98),
+    "FetchPickAndPlace": Published(workers=16, epoch=35, success=0.90),
+    "FetchSlide": Published(workers=8, epoch=80, success=0.65),
+}
+PUBLISHED_SOURCE = "TianhongDai/hindsight-experience-replay README, figures/results.png (median of 5 seeds)"
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """The committed results of one (task, name) pair.
+
+    Attributes:
+      task: the env.
+      name: the experiment or control.
+      rows: ``metrics.jsonl`` rows (one per seed and epoch).
+      summary: ``summary.json``.
+      config: ``config.json``.
+      attention: ``attention.json``, or None.
+    """
+
+    task: str
+    name: str
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    config: dict[str, Any]
+    attention: dict[str, Any] | None
+
+    def curve(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(epochs [E], env steps per seed [E], values [E, seeds])`` of ``key``."""
+        epochs, values = run_report.by_epoch(self.rows, key)
+        _, steps = run_report.by_epoch(self.rows, runlog.STEP_KEY)
+        return epochs, steps.mean(axis=1), values
+
+    def final(self, key: str) -> np.ndarray:
+        """``[seeds]`` values of ``key`` at the last epoch."""
+        return self.curve(key)[2][-1]
+
+    def has(self, key: str) -> bool:
+        """Whether the metric ``key`` was logged."""
+        return key in self.rows[0]
+
+
+def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
+    """Every ``results_dir/<task>/<name>/`` holding a ``summary.json``, keyed by ``(task, name)``."""
+    runs = {}
+    for summary in sorted(Path(results_dir).glob(f"*/*/{run.SUMMARY_FILE}")):
+        folder = summary.parent
+        attention = folder / ablation.ATTENTION_FILE
+        runs[(folder.parent.name, folder.name)] = Run(
+            task=folder.parent.name,
+            name=folder.name,
+            rows=runlog.read_rows(folder),
+            summary=json.loads(summary.read_text()),
+            config=json.loads((folder / run.CONFIG_FILE).read_text()),
+            attention=json.loads(attention.read_text()) if attention.is_file() else None,
+        )
+    return runs
+
+
+# ---------------------------------------------------------------- statistics (rliable)
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """A point estimate and its 95% bootstrap interval."""
+
+    value: float
+    low: float
+    high: float
+
+    def __str__(self) -> str:
+        return f"{self.value:.3f} [{self.low:.3f}, {self.high:.3f}]"
+
+    def overlaps(self, other: "Estimate") -> bool:
+        """Whether the two intervals share a point."""
+        return self.low <= other.high and other.low <= self.high
+
+
+def _iqm(scores: np.ndarray) -> np.ndarray:
+    return np.array([metrics.aggregate_iqm(scores)])
+
+
+def _median(scores: np.ndarray) -> np.ndarray:
+    return np.array([metrics.aggregate_median(scores)])
+
+
+def _curve_mean(scores: np.ndarray) -> np.ndarray:
+    return np.mean(scores, axis=(0, 1))  # [runs, 1, epochs] -> [epochs]
+
+
+def _curve_median(scores: np.ndarray) -> np.ndarray:
+    return np.median(scores, axis=(0, 1))
+
+
+def bootstrap(scores: Any, fn: Callable[..., np.ndarray], reps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """rliable's stratified-bootstrap point estimate and 95% percentile interval of ``fn(scores)``.
+
+    Args:
+      scores: ``[runs, tasks(, ...)]`` array, or a tuple of them for a pairwise ``fn``.
+      fn: the statistic.
+      reps: bootstrap resamples.
+      seed: seed of the resampling (the report is reproducible).
+
+    Returns:
+      ``(point [K], interval [2, K])``.
+    """
+    with warnings.catch_warnings():
+        # rliable hands arch its RandomState the way arch now deprecates; the draws are unchanged
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(
+            {"x": scores}, fn, reps=reps, confidence_interval_size=LEVEL, random_state=np.random.RandomState(seed)
+        )
+    return np.atleast_1d(point["x"]), np.asarray(interval["x"]).reshape(2, -1)
+
+
+def estimate(scores: Any, fn: Callable[..., np.ndarray], reps: int, seed: int) -> Estimate:
+    """``bootstrap`` of a scalar statistic."""
+    point, interval = bootstrap(scores, fn, reps, seed)
+    return Estimate(float(point[0]), float(interval[0, 0]), float(interval[1, 0]))
+
+
+def iqm(values: np.ndarray, reps: int, seed: int) -> Estimate:
+    """IQM over seeds of one task's ``values [seeds]`` (or over runs and tasks of ``[seeds, tasks]``)."""
+    return estimate(np.asarray(values, np.float64).reshape(len(values), -1), _iqm, reps, seed)
+
+
+def improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Estimate:
+    """Probability that a run of ``x`` beats one of ``y``, ``[seeds, tasks]`` each, averaged over tasks."""
+    return estimate((np.asarray(x, np.float64), np.asarray(y, np.float64)), metrics.probability_of_improvement, reps, seed)
+
+
+def side_of_half(p: Estimate) -> str:
+    """Where a probability-of-improvement interval lies with respect to 0.5."""
+    if p.low > 0.5:
+        return "above 0.5"
+    if p.high < 0.5:
+        return "below 0.5"
+    return "contains 0.5"
+
+
+# ---------------------------------------------------------------- formatting
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _steps(n: int | None) -> str:
+    return "not reached" if n is None else f"{n:,}"
+
+
+def _epoch(n: int | None) -> str:
+    return "not reached" if n is None else str(n)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min"
+
+
+def tolerance_key(run: Run) -> str | None:
+    """The run's looser-tolerance success metric (``eval/success@<m>``), if it logged one."""
+    keys = [k for k in run_report.success_keys(run.rows) if k.startswith(SUCCESS + "@")]
+    return keys[0] if keys else None
+
+
+def run_row(ctx: "Context", r: Run) -> list[str]:
+    """A table row: final success IQM [CI] (task threshold, looser tolerance), 90% reach, speed, size."""
+    tol = tolerance_key(r)
+    epoch, steps = run_report.first_reaching(r.rows)
+    return [
+        r.name,
+        str(r.summary["seeds"]),
+        str(r.summary["epochs"]),
+        str(ctx.final_iqm(r)),
+        f"{ctx.final_iqm(r, tol)} @ {tol.split('@')[1]} m" if tol else "-",
+        _epoch(epoch),
+        _steps(steps),
+        f"{r.summary['sps_median']:,.0f}",
+        _minutes(r.summary["wall_time_s"]),
+        f"{r.summary['params']['total']:,}",
+    ]
+
+
+RUN_HEADER = [
+    "run", "seeds", "epochs", "final success IQM [95% CI]", "at looser tolerance", "epochs to 90%",
+    "env steps to 90% (per seed)", "env steps/s (all seeds)", "wall time", "parameters",
+]  # fmt: skip
+
+
+# ---------------------------------------------------------------- the sections
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What every section reads: the grid, the runs, where figures go and the bootstrap settings."""
+
+    grid: ablation.Grid
+    runs: dict[tuple[str, str], Run]
+    folder: Path
+    reps: int
+    seed: int
+    memo: dict[tuple, Estimate] = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+    def final_iqm(self, r: Run, key: str = SUCCESS) -> Estimate:
+        """IQM over seeds of ``key`` at the run's last epoch, with its interval (computed once)."""
+        memo_key = ("iqm", r.task, r.name, key)
+        if memo_key not in self.memo:
+            self.memo[memo_key] = iqm(r.final(key), self.reps, self.seed)
+        return self.memo[memo_key]
+
+    def improvement(self, a: Run, b: Run, key: str = SUCCESS) -> Estimate:
+        """P(a run of ``a`` ends with a higher ``key`` than one of ``b``), with its interval (computed once)."""
+        memo_key = ("poi", a.task, a.name, b.task, b.name, key)
+        if memo_key not in self.memo:
+            self.memo[memo_key] = improvement(a.final(key)[:, None], b.final(key)[:, None], self.reps, self.seed)
+        return self.memo[memo_key]
+
+    def get(self, task: str, name: str) -> Run | None:
+        """The run of ``(task, name)``, or None."""
+        return self.runs.get((task, name))
+
+    @property
+    def controls(self) -> dict[str, ablation.Control]:
+        """The grid's controls by name."""
+        return {c.name: c for c in self.grid.controls}
+
+    def preset(self, name: str) -> str | None:
+        """The preset of a grid run: the experiment itself, a control's ``exp``; None for a name outside the grid."""
+        if name in self.grid.experiments:
+            return name
+        control = self.controls.get(name)
+        return control.exp if control is not None else None
+
+    def kind(self, r: Run) -> str:
+        """``main``, ``baselines`` (exp ``baselines``), ``generalization`` (held-out eval) or ``control``."""
+        if r.name in self.grid.experiments:
+            return "main"
+        if r.has(HELDOUT):
+            return "generalization"
+        return "baselines" if self.preset(r.name) == "baselines" else "control"
+
+
+def settings_section(ctx: Context) -> str:
+    """The settings the committed runs used, per task and run, from their ``config.json``."""
+    rows = []
+    for (task, name), r in sorted(ctx.runs.items()):
+        c = r.config
+        overrides = ", ".join(f"{k}={json.dumps(v)}" for k, v in c["env_overrides"].items()) or "-"
+        rows.append([
+            task, name, c["num_envs"], c["cycles_per_epoch"], c["updates_per_cycle"], c["batch_size"],
+            c["epochs"], c["seeds"], f"{r.summary['env_steps_per_seed']:,}", c["replay"]["kind"],
+            c["network"]["kind"], overrides, r.summary.get("device", "-"),
+        ])  # fmt: skip
+    header = [
+        "task", "run", "envs", "cycles/epoch", "updates/cycle", "batch", "epochs", "seeds",
+        "env steps per seed", "replay", "network", "env overrides", "device",
+    ]  # fmt: skip
+    return "## Settings\n\n" + _table(header, rows) if rows else "## Settings\n\nNo results yet."
+
+
+def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path | None:
+    """Eval success vs env steps per seed of ``names`` on ``task``: seed mean, 95% bootstrap band of the mean."""
+    present = [ctx.get(task, n) for n in names if ctx.get(task, n) is not None]
+    if not present:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for i, r in enumerate(present):
+        _, steps, values = r.curve(SUCCESS)
+        point, band = bootstrap(values.T[:, None, :], _curve_mean, ctx.reps, ctx.seed)
+        ax.plot(steps, point, color=f"C{i}", label=f"{r.name} (mean of {values.shape[1]} seeds)")
+        ax.fill_between(steps, band[0], band[1], color=f"C{i}", alpha=0.2, linewidth=0)
+    ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
+    ax.set(xlabel="env steps per seed", ylabel="eval success rate", ylim=(-0.02, 1.02), title=task)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path = ctx.folder / f"curves_{task}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final success") -> str:
+    """A sentence comparing runs ``a`` and ``b`` on final ``key``: IQMs, whether the intervals overlap, P(a > b)."""
+    mine, theirs = ctx.final_iqm(a, key), ctx.final_iqm(b, key)
+    if mine.overlaps(theirs):
+        relation = "the intervals overlap"
+    else:
+        relation = f"the intervals do not overlap ({a.name} {'above' if mine.low > theirs.high else 'below'})"
+    p = ctx.improvement(a, b, key)
+    return f"{a.name} vs {b.name}: {what} IQM {mine} vs {theirs}: {relation}; P({a.name} > {b.name}) = {p}, {side_of_half(p)}"
+
+
+def comparison_facts(ctx: Context, task: str) -> list[str]:
+    """Sentences comparing E1/E2/E3 with E0 on ``task``, from the intervals alone."""
+    ref = ctx.get(task, REFERENCE)
+    if ref is None:
+        return []
+    facts = []
+    for name in ctx.grid.experiments:
+        r = ctx.get(task, name)
+        if name == REFERENCE or r is None:
+            continue
+        reach = [_epoch(run_report.first_reaching(x.rows)[0]) for x in (r, ref)]
+        facts.append(f"{compare(ctx, r, ref)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}.")
+    return facts
+
+
+def task_section(ctx: Context, task: str) -> str:
+    """Table, learning curves and comparison sentences of the main experiments on ``task``."""
+    rows = [run_row(ctx, r) for n in ctx.grid.experiments if (r := ctx.get(task, n)) is not None]
+    parts = [f"### {task}" + (" (sanity task)" if task in SANITY_TASKS else "")]
+    if not rows:
+        return parts[0] + "\n\nNo main experiment has results yet."
+    parts.append(_table(RUN_HEADER, rows))
+    figure = plot_learning_curves(ctx, task, ctx.grid.experiments)
+    parts.append(f"![{task} learning curves]({figure.name})")
+    parts += [f"- {fact}" for fact in comparison_facts(ctx, task)]
+    return "\n\n".join(parts)
+
+
+def aggregate_section(ctx: Context) -> str:
+    """IQM over runs and tasks and probability of improvement over E0, stratified over the tasks all share."""
+    tasks = [
+        t for t in ctx.grid.task_names
+        if t not in SANITY_TASKS and all(ctx.get(t, n) is not None for n in ctx.grid.experiments)
+    ]  # fmt: skip
+    head = "## Across tasks"
+    if len(tasks) < 2:
+        return f"{head}\n\nNeeds every main experiment on at least two non-sanity tasks; all present on: {', '.join(tasks) or 'none'}."
+    seeds = {ctx.get(t, n).summary["seeds"] for t in tasks for n in ctx.grid.experiments}
+    if len(seeds) > 1:
+        return f"{head}\n\nThe runs on {tasks} have different numbers of seeds ({sorted(seeds)}); no aggregate."
+    scores = {n: np.stack([ctx.get(t, n).final(SUCCESS) for t in tasks], axis=1) for n in ctx.grid.experiments}
+    rows = []
+    for name, s in scores.items():
+        p = "-" if name == REFERENCE else str(improvement(s, scores[REFERENCE], ctx.reps, ctx.seed))
+        rows.append([name, str(iqm(s, ctx.reps, ctx.seed)), p])
+    return (
+        f"{head}\n\nFinal success on {', '.join(tasks)} ({seeds.pop()} seeds each; bootstrap stratified over tasks).\n\n"
+        + _table(["run", "IQM over runs and tasks [95% CI]", f"P(run > {REFERENCE}) [95% CI]"], rows)
+    )
+
+
+def plot_improvement(ctx: Context) -> Path | None:
+    """Probability of improvement of E1/E2/E3 over E0 per task, with 95% intervals."""
+    entries = []
+    for task in ctx.grid.task_names:
+        ref = ctx.get(task, REFERENCE)
+        for name in ctx.grid.experiments:
+            r = ctx.get(task, name)
+            if ref is None or r is None or name == REFERENCE:
+                continue
+            entries.append((f"{task}: {name} > {REFERENCE}", ctx.improvement(r, ref)))
+    if not entries:
+        return None
+    fig, ax = plt.subplots(figsize=(6.0, 0.6 + 0.32 * len(entries)), dpi=120)
+    for i, (label, p) in enumerate(entries):
+        ax.errorbar(p.value, i, xerr=[[p.value - p.low], [p.high - p.value]], fmt="o", color="C0", capsize=3)
+    ax.axvline(0.5, color="gray", linestyle=":", linewidth=0.8)
+    ax.set_yticks(range(len(entries)), [label for label, _ in entries], fontsize=7)
+    ax.invert_yaxis()
+    ax.set(xlim=(-0.02, 1.02), xlabel="probability of improvement (final success), 95% bootstrap interval")
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    path = ctx.folder / "probability_of_improvement.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def controls_section(ctx: Context) -> str:
+    """Each control beside the main run of its preset, per task."""
+    parts = ["## Controls"]
+    for name, control in ctx.controls.items():
+        if control.exp == "baselines":
+            continue
+        for task, _ in control.settings:
+            r = ctx.get(task, name)
+            if r is None or ctx.kind(r) != "control":
+                continue
+            ref = ctx.get(task, control.exp)
+            rows = [run_row(ctx, x) for x in (r, ref) if x is not None]
+            text = [f"### {task}: {name}", control.about, _table(RUN_HEADER, rows)]
+            if ref is not None:
+                text.append(f"- {compare(ctx, r, ref)}.")
+            else:
+                text.append(f"- {control.exp} on {task}: not run, nothing to compare with.")
+            parts.append("\n\n".join(text))
+    return "\n\n".join(parts) if len(parts) > 1 else "## Controls\n\nNo control has results yet."
+
+
+def baselines_section(ctx: Context) -> str:
+    """E0 at the baselines schedule against the published medians: figure and where ours stands."""
+    present = [
+        (task, r) for (task, name), r in sorted(ctx.runs.items()) if ctx.kind(r) == "baselines" and task in PUBLISHED
+    ]
+    head = f"## E0 at the baselines schedule vs published curves\n\nPublished: {PUBLISHED_SOURCE}."
+    if not present:
+        return head + "\n\nNo baselines run has results yet."
+    fig, axes = plt.subplots(1, len(present), figsize=(4.2 * len(present), 3.4), dpi=120, squeeze=False)
+    facts = []
+    for ax, (task, r) in zip(axes[0], present):
+        ref = PUBLISHED[task]
+        epochs, _, values = r.curve(SUCCESS)
+        point, band = bootstrap(values.T[:, None, :], _curve_median, ctx.reps, ctx.seed)
+        ax.plot(epochs, point, color="C0", label=f"ours: median of {values.shape[1]} seeds")
+        ax.fill_between(epochs, band[0], band[1], color="C0", alpha=0.2, linewidth=0)
+        ax.plot([ref.epoch], [ref.success], "r*", markersize=10, label=f"published median ({ref.workers} workers)")
+        ax.axhline(ref.success, color="r", linestyle=":", linewidth=0.8)
+        ax.set(xlabel="epoch", ylabel="eval success rate", ylim=(-0.02, 1.02), title=f"{task} ({r.name})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        workers = r.config["num_envs"] // ablation.ENVS_PER_WORKER
+        if ref.epoch not in set(epochs.tolist()):
+            facts.append(f"{task}: the run has {int(epochs[-1])} epochs, fewer than the published epoch {ref.epoch}.")
+            continue
+        ours = estimate(values[list(epochs).index(ref.epoch)][:, None], _median, ctx.reps, ctx.seed)
+        if ours.low > ref.success:
+            where = "ahead"
+        elif ours.high < ref.success:
+            where = "behind"
+        else:
+            where = "level (the published value lies in our interval)"
+        facts.append(
+            f"{task} ({workers} workers here, {ref.workers} published): at epoch {ref.epoch} our median success "
+            f"is {ours} against the published {ref.success:.2f}: {where}."
+        )
+    fig.tight_layout()
+    path = ctx.folder / "baselines_vs_published.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return "\n\n".join([head, f"![baselines vs published]({path.name})", *[f"- {f}" for f in facts]])
+
+
+def generalization_section(ctx: Context) -> str:
+    """Success on the training region and on held-out goals of the generalization runs, per task."""
+    parts = ["## Generalization to held-out goals"]
+    tasks = sorted({r.task for r in ctx.runs.values() if ctx.kind(r) == "generalization"})
+    for task in tasks:
+        gens = [r for (t, _), r in sorted(ctx.runs.items()) if t == task and ctx.kind(r) == "generalization"]
+        rows = []
+        for r in gens:
+            drop = iqm(r.final(SUCCESS) - r.final(HELDOUT), ctx.reps, ctx.seed)
+            box = json.dumps(r.config["env_overrides"].get("goal_box"))
+            rows.append([r.name, box, str(ctx.final_iqm(r)), str(ctx.final_iqm(r, HELDOUT)), str(drop), r.summary["seeds"]])
+        header = [
+            "run", "training goal box", "success, training region IQM [95% CI]", "success, held-out goals",
+            "drop (training - held-out) per seed", "seeds",
+        ]  # fmt: skip
+        text = [f"### {task}", _table(header, rows)]
+        reference = next((r for r in gens if ctx.preset(r.name) == REFERENCE), None)
+        for r in gens:
+            if reference is not None and r is not reference:
+                text.append(f"- {compare(ctx, r, reference, HELDOUT, 'held-out success')}.")
+                text.append(f"- {compare(ctx, r, reference)} (training region).")
+        parts.append("\n\n".join(text))
+    return "\n\n".join(parts) if tasks else parts[0] + "\n\nNo generalization run has results yet."
+
+
+def attention_section(ctx: Context) -> str:
+    """The attention figures of the runs whose attention weights are committed."""
+    parts = ["## Attention (E2/E3 actors)"]
+    for (task, name), r in sorted(ctx.runs.items()):
+        if r.attention is None:
+            continue
+        path = attention_plot.plot_attention(r.attention, ctx.folder / f"attention_{task}_{name}.png", f"{task} {name}")
+        parts.append(f"![{task} {name} attention]({path.name})")
+    if len(parts) == 1:
+        return parts[0] + "\n\nNo attention weights committed yet (`experiments.ablation` writes them after E2/E3 runs)."
+    return "\n\n".join(parts)
+
+
+def missing_section(ctx: Context) -> str:
+    """Grid pairs without results ("not run"), results made with another config, results outside the grid."""
+    planned = ablation.jobs(ctx.grid)
+    rows = [[j.task, j.name, "not run"] for j in planned if (j.task, j.name) not in ctx.runs]
+    for j in planned:
+        r = ctx.get(j.task, j.name)
+        if r is not None:
+            diff = run.differences(r.config, cfg.to_dict(ablation.resolve(j)))
+            if diff:
+                rows.append([j.task, j.name, "made with another config than the grid's: " + "; ".join(diff)])
+    known = {(j.task, j.name) for j in planned}
+    rows += [[t, n, "in the results but not in the grid"] for (t, n) in sorted(ctx.runs) if (t, n) not in known]
+    head = "## Missing and mismatched pairs"
+    return head + "\n\n" + (_table(["task", "run", "state"], rows) if rows else "Every pair of the grid has results.")
+
+
+def conclusion(previous: str | None) -> str:
+    """The hand-written conclusion kept from ``previous`` (the old report), or the placeholder."""
+    text = CONCLUSION_PLACEHOLDER
+    if previous and CONCLUSION_START in previous and CONCLUSION_END in previous:
+        text = previous.split(CONCLUSION_START, 1)[1].split(CONCLUSION_END, 1)[0].strip()
+    return f"## Conclusion\n\n{CONCLUSION_START}\n{text}\n{CONCLUSION_END}"
+
+
+def build(results_dir: Path, grid: ablation.Grid, reps: int = 2000, seed: int = 0) -> Path:
+    """Writes ``results_dir/REPORT.md`` and its PNG figures from the result files; returns the report's path.
+
+    Figures of an earlier build are removed first, so none outlives its run.
+    """
+    folder = Path(results_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / REPORT
+    previous = path.read_text() if path.is_file() else None
+    for old in folder.glob("*.png"):
+        old.unlink()
+    ctx = Context(grid, load_runs(folder), folder, reps, seed)
+    figure = plot_improvement(ctx)
+    sections = [
+        "# E0-E3 ablation report\n\n"
+        f"Generated by `python -m {PROG}` from the files under this folder (no hand edits outside the "
+        f"conclusion). Statistics over seeds: rliable, {reps} stratified-bootstrap resamples (seed {seed}), "
+        f"95% percentile intervals; final success is the eval success at the last epoch (IQM over seeds); "
+        f"epochs and env steps to 90% are where the seed-mean eval success first reaches {TARGET}.\n\n"
+        f"Grid: {grid.description}",
+        settings_section(ctx),
+        "## Main experiments\n\n" + "\n\n".join(task_section(ctx, t) for t in grid.task_names),
+        aggregate_section(ctx),
+        "## Probability of improvement over E0\n\n"
+        + (f"![probability of improvement]({figure.name})" if figure else "No pair with E0 has results yet."),
+        controls_section(ctx),
+        baselines_section(ctx),
+        generalization_section(ctx),
+        attention_section(ctx),
+        missing_section(ctx),
+        conclusion(previous),
+    ]
+    path.write_text("\n\n".join(sections) + "\n")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command; returns 0, or 2 for a bad grid file."""
+    p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
+    p.add_argument("--results-dir", default=str(ablation.RESULTS), help="the ablation's results (default: %(default)s)")
+    p.add_argument("--grid", default=str(ablation.GRID), help="the grid file (default: %(default)s)")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: %(default)s)")
+    args = p.parse_args(argv)
+    try:
+        grid = ablation.load_grid(Path(args.grid))
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    print(f"{PROG}: wrote {build(Path(args.results_dir), grid, args.reps, args.seed)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
