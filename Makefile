@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity
+.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity ablation ablation-report
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -45,3 +45,12 @@ bench: install reference-venv
 	$(BIN)/python -m experiments.bench_replay --out experiments/results
 	$(BIN)/python -m experiments.bench_agent --out experiments/results
 	$(BIN)/python -m experiments.bench_train --out experiments/results
+
+# The E0-E3 ablation grid (experiments/ablation.json; pairs with committed results are skipped).
+# Pass a selection with ABLATION_ARGS, e.g. make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"
+ablation: install
+	$(BIN)/python -m experiments.ablation $(ABLATION_ARGS)
+	$(BIN)/python -m experiments.report
+
+ablation-report: install
+	$(BIN)/python -m experiments.report

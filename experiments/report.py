@@ -152,7 +152,7 @@ def _iqm(scores: np.ndarray) -> np.ndarray:
 
 
 def _median(scores: np.ndarray) -> np.ndarray:
-    return np.array([metrics.aggregate_median(scores)])
+    return np.array([np.median(scores)])  # over runs (rliable's aggregate_median is a median over tasks)
 
 
 def _curve_mean(scores: np.ndarray) -> np.ndarray:

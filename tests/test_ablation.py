@@ -1,0 +1,470 @@
+"""The ablation: grid planning, the generalization option, the report's numbers, and a tiny grid end to end."""
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.base import ConfigError, replace_config
+from envs.fetch.env import TASKS
+from envs.point import PointReach
+from experiments import ablation, attention_plot
+from experiments import report as ablation_report
+from phes_jax import config as cfg
+from phes_jax import report, run, runlog, train
+from phes_jax.replay import storage as storage_lib
+from phes_jax.types import Episodes
+
+MAIN_TASKS = ("FetchPush", "FetchSlide", "FetchPickAndPlace")
+FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
+TINY = {
+    "num_envs": 4, "epochs": 2, "cycles_per_epoch": 2, "updates_per_cycle": 5, "batch_size": 32,
+    "eval_episodes": 6, "replay.capacity": 2000, "checkpoint_every": 1, "network.hidden": 16,
+    "network.layers": 1, "network.embed_dim": 8, "network.heads": 2, "network.ff_dim": 16,
+}  # fmt: skip
+LEFT_HALF = [-1.0, 0.0, -1.0, 1.0]
+
+
+def point_grid(**controls):
+    return ablation.parse_grid(
+        {"seeds": 2, "experiments": ["E0", "E2"], "tasks": {"PointReach": TINY}, "controls": controls}
+    )
+
+
+# ---------------------------------------------------------------- grid planning
+
+
+@pytest.fixture(scope="module")
+def committed():
+    grid = ablation.load_grid()
+    return grid, {(j.task, j.name): j for j in ablation.jobs(grid)}
+
+
+def flat(config):
+    return dict(cfg.flatten(cfg.to_dict(config)))
+
+
+def test_main_experiments_share_each_tasks_settings(committed):
+    grid, jobs = committed
+    assert grid.seeds == 5 and grid.experiments == ("E0", "E1", "E2", "E3")
+    assert set(grid.task_names) == {"FetchReach", *MAIN_TASKS}
+    for task, settings in grid.tasks:
+        configs = {e: flat(ablation.resolve(jobs[(task, e)])) for e in grid.experiments}
+        for key, value in settings:
+            assert all(c[key] == value for c in configs.values()), (task, key)
+        # E0-E3 differ only in the replay kind and the network (its kind and the size-matched head)
+        allowed = {"replay.kind", "network.kind", "network.hidden", "description"}
+        for exp, c in configs.items():
+            differing = {k for k in c if c[k] != configs["E0"][k]}
+            assert differing <= allowed, (task, exp, differing)
+        assert configs["E3"]["replay.kind"] == "phes" and configs["E3"]["network.kind"] == "attention"
+        assert all(c["seeds"] == 5 for c in configs.values())
+
+
+def test_controls_set_what_they_claim(committed):
+    _, jobs = committed
+    for task in MAIN_TASKS:
+        alpha0, e1 = ablation.resolve(jobs[(task, "E1-alpha0")]), ablation.resolve(jobs[(task, "E1")])
+        assert alpha0.replay.kind == "phes" and alpha0.hparams.replay.alpha == 0.0
+        assert {k for k, v in flat(alpha0).items() if flat(e1)[k] != v} == {"replay.alpha"}
+    nohindsight, e0 = ablation.resolve(jobs[("FetchPush", "E0-nohindsight")]), ablation.resolve(jobs[("FetchPush", "E0")])
+    assert nohindsight.replay.strategy == "none" and nohindsight.replay.relabel_probability == 0.0
+    assert {k for k, v in flat(nohindsight).items() if flat(e0)[k] != v} == {"replay.strategy"}
+    for workers, task in ((8, "FetchPush"), (8, "FetchSlide"), (16, "FetchPickAndPlace")):
+        c = ablation.resolve(jobs[(task, "baselines")])
+        assert (c.num_envs, c.batch_size, c.eval_episodes, c.replay.capacity) == (
+            2 * workers, 256 * workers, 20 * workers, workers * 10**6,
+        )  # fmt: skip
+        assert (c.cycles_per_epoch, c.updates_per_cycle, c.network.kind) == (50, 40, "mlp")
+    gen = {n: ablation.resolve(jobs[("FetchPush", n)]) for n in ("gen-E0", "gen-E2")}
+    assert gen["gen-E0"].env_kwargs == gen["gen-E2"].env_kwargs
+    assert gen["gen-E0"].network.kind == "mlp" and gen["gen-E2"].network.kind == "attention"
+    # the box is a valid training region of FetchPush (checked without building the MJX model)
+    assert replace_config(TASKS["FetchPush"], gen["gen-E0"].env_kwargs).goal_box == (-0.15, 0.15, -0.15, 0.0)
+    assert flat(gen["gen-E0"]) == {**flat(e0), "env.goal_box": [-0.15, 0.15, -0.15, 0.0]}
+
+
+def test_19_workers_are_the_baselines_preset():
+    preset = cfg.load_preset("baselines")
+    schedule = ablation.baselines_schedule(19)
+    assert schedule == {
+        "num_envs": preset["num_envs"],
+        "batch_size": preset["batch_size"],
+        "eval_episodes": preset["eval_episodes"],
+        "replay.capacity": preset["replay"]["capacity"],
+    }
+    with pytest.raises(ValueError, match="workers"):
+        ablation.baselines_schedule(0)
+
+
+def names(jobs):
+    return sorted((j.task, j.name) for j in jobs)
+
+
+def test_selection(committed):
+    grid, jobs = committed
+    assert names(ablation.select(grid)) == sorted(jobs)
+    assert names(ablation.select(grid, tasks="FetchPush", exps="E0,E2")) == [("FetchPush", "E0"), ("FetchPush", "E2")]
+    only = ablation.select(grid, only="controls", tasks="FetchSlide")
+    assert names(only) == [("FetchSlide", "E1-alpha0"), ("FetchSlide", "baselines")]
+    assert {j.name for j in ablation.select(grid, only="main")} == set(grid.experiments)
+    both = ablation.select(grid, exps="E3", controls="gen-E0,gen-E2")
+    assert names(both) == sorted([(t, "E3") for t in grid.task_names] + [("FetchPush", "gen-E0"), ("FetchPush", "gen-E2")])
+    assert len(ablation.select(grid, controls="all")) == sum(len(c.settings) for c in grid.controls)
+    for kwargs, message in [
+        ({"tasks": "FetchPsh"}, "unknown task"),
+        ({"exps": "E4"}, "unknown experiment"),
+        ({"controls": "alpha0"}, "unknown control"),
+        ({"only": "main", "controls": "baselines"}, "--only main"),
+        ({"only": "controls", "exps": "E0"}, "--only controls"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            ablation.select(grid, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"seed": 3}, "unknown field"),
+        ({"tasks": {"FetchPsh": {}}}, "unknown task"),
+        ({"experiments": ["E0", "E9"]}, "unknown experiment"),
+        ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {"workers": 8}}}}}, "use it with exp 'baselines'"),
+        ({"controls": {"x": {"exp": "E0", "tasks": {"FetchSlide": {}}}}}, "not a grid task"),
+        ({"controls": {"E0": {"exp": "E0", "tasks": {"PointReach": {}}}}}, "main experiment's"),
+        ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {}}, "sett": {}}}}, "unknown field"),
+    ],
+)
+def test_bad_grid_files(change, message):
+    data = {"seeds": 1, "experiments": ["E0"], "tasks": {"PointReach": {}}, **change}
+    with pytest.raises(ValueError, match=message):
+        ablation.parse_grid(data)
+
+
+def write_results(job, folder, config=None, epochs=2):
+    """A results folder as ``copy_results`` leaves it (metrics of 2 seeds), with ``config`` or the job's."""
+    folder.mkdir(parents=True)
+    rows = [
+        {"epoch": e, "seed": s, report.SUCCESS: 0.5, runlog.STEP_KEY: 100 * e, "time/sps": 1.0, "time/wall_s": 1.0}
+        for e in range(1, epochs + 1)
+        for s in range(2)
+    ]
+    (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (folder / run.CONFIG_FILE).write_text(json.dumps(config or cfg.to_dict(ablation.resolve(job))))
+    report.write_summary(folder / run.SUMMARY_FILE, report.summarize(rows, {"params": {"total": 1}}))
+
+
+def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
+    grid = point_grid(**{"gen-E0": {"exp": "E0", "set": {"env.goal_box": LEFT_HALF}, "tasks": {"PointReach": {}}}})
+    e0, e2, gen = ablation.jobs(grid)
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    write_results(e0, e0.folder(results_dir))
+    stale = cfg.to_dict(ablation.resolve(e2))
+    stale["epochs"] = 7
+    write_results(e2, e2.folder(results_dir), stale)
+    gen.folder(runs_dir).mkdir(parents=True)
+    (gen.folder(runs_dir) / run.CONFIG_FILE).write_text("{}")
+    assert ablation.state(e0, runs_dir, results_dir) == (ablation.DONE, [])
+    where, diff = ablation.state(e2, runs_dir, results_dir)
+    assert where == ablation.STALE and diff == ["epochs: saved 7, now 2"]
+    assert ablation.state(gen, runs_dir, results_dir) == (ablation.RESUME, [])
+    grid_file = tmp_path / "grid.json"
+    grid_file.write_text(
+        json.dumps({"seeds": 2, "experiments": ["E0", "E2", "E3"], "tasks": {"PointReach": TINY}})
+    )
+    argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir)]
+    assert ablation.main([*argv, "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "3 pairs: 1 todo, 0 resume, 1 done, 1 stale" in out
+    assert "epochs: saved 7, now 2" in out
+    line = next(x for x in out.splitlines() if x.split()[1] == "E3")
+    assert "todo" in line and "--exp E3 --env PointReach --seeds 2 --size full" in line and "--set epochs=2" in line
+    assert not ablation.jobs(ablation.load_grid(grid_file))[2].folder(runs_dir).exists()
+    assert ablation.main([*argv, "--dry-run", "--set", "epochs=3"]) == 2
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"seeds": 2, "experiments": ["E0"], "tasks": {"PointReach": {"env.goal_box": [0, 2, 0, 1]}}}))
+    assert ablation.main(["--grid", str(bad), "--dry-run"]) == 2
+    assert "goal_box" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- the generalization option
+
+
+@pytest.mark.parametrize(
+    "box, message",
+    [
+        ([0.0, 1.0, 0.0], "four numbers"),
+        ([0.0, "1", 0.0, 1.0], "four numbers"),
+        ([0.5, 0.2, 0.0, 1.0], "x_min < x_max"),
+        ([0.0, 0.5, 0.3, 0.3], "y_min < y_max"),
+        ([-1.2, 0.0, -1.0, 1.0], "outside the goal range"),
+        ([-1.0, 1.0, -1.0, 1.0], "covers the whole goal range"),
+        ([0.0, float("nan"), 0.0, 1.0], "four numbers"),
+    ],
+)
+def test_goal_box_must_be_a_proper_part_of_the_goal_range(box, message):
+    with pytest.raises(ConfigError, match=message):
+        envs.make("PointReach", goal_box=box)
+
+
+def test_fetch_goal_box_is_checked_against_the_target_range():
+    ok = replace_config(TASKS["FetchSlide"], {"goal_box": [-0.3, 0.0, -0.3, 0.3]})
+    assert ok.goal_box == (-0.3, 0.0, -0.3, 0.3)  # JSON lists become tuples: the config stays immutable
+    with pytest.raises(ConfigError, match=r"outside the goal range \[-0.15, 0.15\]"):
+        replace_config(TASKS["FetchPush"], {"goal_box": [-0.3, 0.0, -0.15, 0.15]})
+
+
+def draw_goals(env, n, heldout):
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k, heldout).obs["desired_goal"]))(keys))
+
+
+def test_point_goals_come_from_the_box_and_heldout_goals_uniformly_from_the_rest():
+    box = (-0.5, 1.0, -1.0, 0.25)  # held out: x < -0.5 (area 1.0) and y > 0.25 for x >= -0.5 (area 1.125)
+    env = envs.make("PointReach", goal_box=list(box))
+    n = 8000
+    train_goals = draw_goals(env, n, False)
+    assert np.all((train_goals[:, 0] >= box[0]) & (train_goals[:, 0] <= box[1]))
+    assert np.all((train_goals[:, 1] >= box[2]) & (train_goals[:, 1] <= box[3]))
+    # uniform in the box: each coordinate's mean and spread are the box's (sd of the mean < 0.005)
+    assert np.allclose(train_goals.mean(0), [0.25, -0.375], atol=0.02)
+    assert np.allclose(train_goals.std(0), [1.5 / np.sqrt(12), 1.25 / np.sqrt(12)], atol=0.02)
+    held = draw_goals(env, n, True)
+    inside = (held[:, 0] >= box[0]) & (held[:, 0] <= box[1]) & (held[:, 1] >= box[2]) & (held[:, 1] <= box[3])
+    assert not inside.any() and np.all(np.abs(held) <= 1.0)
+    # uniform over the L-shaped rest: the left strip holds 1.0 / 2.125 of it (binomial sd 0.0056)
+    assert abs(np.mean(held[:, 0] < box[0]) - 1.0 / 2.125) < 0.025
+    top = held[held[:, 0] >= box[0]]
+    assert abs(top[:, 0].mean() - 0.25) < 0.03 and abs(top[:, 1].mean() - 0.625) < 0.02
+    # the flag may be traced: a vmapped mix follows it per env
+    keys = jax.random.split(jax.random.PRNGKey(2), 200)
+    flags = jnp.arange(200) % 2 == 1
+    mixed = np.asarray(jax.jit(jax.vmap(env.reset))(keys, flags).obs["desired_goal"])
+    assert np.all(mixed[::2, 1] <= box[3]) and np.all((mixed[1::2, 0] < box[0]) | (mixed[1::2, 1] > box[3]))
+
+
+def test_heldout_goals_without_a_box_are_an_error():
+    with pytest.raises(ValueError, match="need a goal_box"):
+        envs.make("PointReach").reset(jax.random.PRNGKey(0), True)
+
+
+def test_fetch_goals_move_only_in_xy():
+    # PickAndPlace: its goal heights are random too (half in the air), and must not change with the box
+    env = envs.make("FetchPickAndPlace", goal_box=[-0.15, 0.0, 0.05, 0.15])
+    plain = envs.make("FetchPickAndPlace")
+    keys = jax.random.split(jax.random.PRNGKey(3), 500)
+    grip = np.asarray(env._initial_grip)
+    heights = np.asarray(jax.jit(jax.vmap(plain.sample_goal))(keys))[:, 2]
+    for heldout, slack in ((False, 1e-6), (True, -1e-6)):  # float32 rounding at the box edges
+        goals = np.asarray(jax.jit(jax.vmap(lambda k: env.sample_goal(k, heldout)))(keys))
+        x, y = (goals[:, :2] - grip[:2]).T
+        in_box = (x >= -0.15 - slack) & (x <= 0.0 + slack) & (y >= 0.05 - slack) & (y <= 0.15 + slack)
+        assert np.all(in_box != heldout) and np.all(np.abs([x, y]) <= 0.15 + 1e-6)
+        assert np.array_equal(goals[:, 2], heights) and np.ptp(heights) > 0.1
+
+
+def test_trainer_evaluates_on_training_and_heldout_goals():
+    data = cfg.merge(cfg.load_preset("E0"), cfg.load_preset("cpu"))
+    for key, value in {**TINY, "env": "PointReach", "env.goal_box": LEFT_HALF, "eval_episodes": 40}.items():
+        data = cfg.set_key(data, key, value)
+    trainer = train.make_train(cfg.from_dict(data))
+    state = trainer.init(jax.random.PRNGKey(0), trainer.config.hparams)
+    metrics, test = jax.jit(trainer.evaluate)(state.agent, jax.random.PRNGKey(1))
+    goals = np.asarray(test.goal[:, 0])
+    assert goals.shape == (80, 2)
+    assert np.all(goals[:40, 0] <= 0.0) and np.all(goals[40:, 0] > 0.0)  # training half, then the held-out half
+    assert {"eval/success", "eval/heldout_success", "eval/final_distance", "eval/heldout_final_distance"} <= set(metrics)
+    final = np.linalg.norm(np.asarray(test.ag[:, -1] - test.goal[:, -1]), axis=-1)
+    assert float(metrics["eval/heldout_final_distance"]) == pytest.approx(final[40:].mean(), rel=1e-5)
+    assert float(metrics["eval/final_distance"]) == pytest.approx(final[:40].mean(), rel=1e-5)
+
+
+# ---------------------------------------------------------------- attention inputs
+
+
+def test_recent_inputs_are_the_last_stored_episodes_across_the_ring_end():
+    storage = storage_lib.init(capacity_episodes=4, episode_length=2, obs_size=1, goal_size=1, action_size=1)
+    for i in range(5):  # the fifth episode overwrites slot 0
+        marks = jnp.full((1, 3, 1), float(i))
+        episodes = Episodes(obs=marks, ag=marks, goal=marks[:, :2], action=marks[:, :2])
+        storage, _ = storage_lib.write(storage, episodes)
+    obs, goal = attention_plot.recent_inputs(storage, 2)
+    assert np.asarray(obs).ravel().tolist() == [4.0, 4.0, 3.0, 3.0]  # newest first, the final obs left out
+    assert np.asarray(goal).ravel().tolist() == [4.0, 4.0, 3.0, 3.0]
+    with pytest.raises(ValueError, match="holds 4 episodes"):
+        attention_plot.recent_inputs(storage, 5)
+
+
+# ---------------------------------------------------------------- the report, on fabricated results
+
+STEPS_PER_EPOCH = 128_000
+E0_FINAL = [0.2, 0.0, 0.4, 0.2, 0.2]  # IQM 0.2
+E1_FINAL = [0.6, 1.0, 0.4, 0.6, 0.4]  # IQM 0.533: sorted (0.4, 0.4, 0.6, 0.6, 1.0), the middle three
+REPS = 1000
+
+
+def fabricate(results_dir, grid, task, name, finals, *, config_change=None, heldout=None):
+    """A results folder with ``finals [epochs][seeds]`` eval success and known timings."""
+    job = next(j for j in ablation.jobs(grid) if (j.task, j.name) == (task, name))
+    rows = []
+    for e, values in enumerate(finals, start=1):
+        for s, v in enumerate(values):
+            row = {
+                "epoch": e, "seed": s, report.SUCCESS: v, f"{report.SUCCESS}@0.07": min(1.0, v + 0.1),
+                runlog.STEP_KEY: STEPS_PER_EPOCH * e, "time/sps": 5000.0 + 10 * e, "time/wall_s": 60.0 * e,
+            }  # fmt: skip
+            if heldout is not None:
+                row[report.HELDOUT_SUCCESS] = heldout[e - 1][s]
+            rows.append(row)
+    folder = job.folder(results_dir)
+    folder.mkdir(parents=True)
+    (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    config = cfg.to_dict(ablation.resolve(job))
+    config.update(config_change or {})
+    (folder / run.CONFIG_FILE).write_text(json.dumps(config))
+    summary = report.summarize(rows, {"params": {"total": 280_325}, "device": "fabricated"})
+    report.write_summary(folder / run.SUMMARY_FILE, summary)
+
+
+def exact_bootstrap_interval(values, statistic):
+    """The 2.5/97.5% percentiles of ``statistic`` over all n^n equally likely resamples, and their margin.
+
+    The margin is how far the cumulative probability at each percentile's plateau
+    edges lies from 2.5% / 97.5%: a bootstrap of ``REPS`` resamples (sd of the
+    empirical CDF there ~0.005 at 1000) lands on the same plateau when it is > 0.015.
+    """
+    stats = np.array([statistic(np.array(c)) for c in itertools.product(values, repeat=len(values))])
+    low, high = np.percentile(stats, [2.5, 97.5])
+    margin = min(
+        min(abs(np.mean(stats < q) - p), abs(np.mean(stats <= q) - p)) for q, p in ((low, 0.025), (high, 0.975))
+    )
+    return low, high, margin
+
+
+def middle_three_mean(x):
+    return np.sort(x)[1:4].mean()
+
+
+@pytest.fixture(scope="module")
+def fabricated(tmp_path_factory):
+    base = tmp_path_factory.mktemp("report")
+    grid = ablation.load_grid()
+    results = base / "results"
+    ramp = lambda final, means: [[m] * 5 for m in means] + [final]  # noqa: E731
+    fabricate(results, grid, "FetchPush", "E0", ramp(E0_FINAL, [0.1, 0.3, 0.5]))
+    fabricate(results, grid, "FetchPush", "E1", ramp(E1_FINAL, [0.2, 0.85, 0.92]))  # 90% at epoch 3
+    fabricate(results, grid, "FetchPush", "E2", ramp(E0_FINAL, [0.1, 0.2, 0.3]), config_change={"seed": 9})
+    fabricate(results, grid, "FetchPush", "E1-alpha0", ramp(E1_FINAL, [0.2, 0.3, 0.4]))
+    push = [[0.5] * 5] * 19 + [[0.99, 1.0, 1.0, 0.99, 1.0]] + [[1.0] * 5] * 10  # median CI at epoch 20: [0.99, 1]
+    fabricate(results, grid, "FetchPush", "baselines", push)
+    pick = [[0.3] * 5] * 34 + [[0.5, 0.6, 0.6, 0.7, 0.8]] + [[0.8] * 5] * 15  # median CI at epoch 35: [0.5, 0.8]
+    fabricate(results, grid, "FetchPickAndPlace", "baselines", pick)
+    train_region = ramp([0.8, 1.0, 0.8, 1.0, 0.8], [0.5, 0.6, 0.7])
+    held = ramp([0.2, 0.4, 0.4, 0.6, 0.2], [0.1, 0.2, 0.3])  # drop per seed (0.6, 0.6, 0.4, 0.4, 0.6): IQM 0.533
+    fabricate(results, grid, "FetchPush", "gen-E0", train_region, heldout=held)
+    fabricate(results, grid, "FetchPush", "gen-E2", train_region, heldout=ramp([1.0] * 5, [0.5, 0.6, 0.7]))
+    previous = results / ablation_report.REPORT
+    previous.write_text(
+        f"old text\n{ablation_report.CONCLUSION_START}\nThe human wrote this.\n{ablation_report.CONCLUSION_END}\n"
+    )
+    (results / "stale_figure.png").write_bytes(b"")
+    path = ablation_report.build(results, grid, reps=REPS)
+    return results, path.read_text()
+
+
+def table_row(text, section, name):
+    block = text.split(section, 1)[1]
+    return next(line for line in block.splitlines() if line.startswith(f"| {name} |")).split(" | ")
+
+
+def test_report_table_matches_hand_computation(fabricated):
+    _, text = fabricated
+    low, high, margin = exact_bootstrap_interval(E1_FINAL, middle_three_mean)
+    assert margin > 0.015 and (low, high) == pytest.approx((0.4, 0.8667), abs=1e-4)  # inside [min, max]
+    e1 = table_row(text, "### FetchPush", "E1")
+    assert e1[3] == f"{middle_three_mean(np.array(E1_FINAL)):.3f} [{low:.3f}, {high:.3f}]" == "0.533 [0.400, 0.867]"
+    assert e1[5:8] == ["3", f"{3 * STEPS_PER_EPOCH:,}", "5,025"]  # 90% at epoch 3; median SPS over 4 epochs
+    assert e1[8:10] == ["4.0 min", "280,325 |"]
+    e0 = table_row(text, "### FetchPush", "E0")
+    low, high, _ = exact_bootstrap_interval(E0_FINAL, middle_three_mean)
+    assert e0[3] == f"0.200 [{low:.3f}, {high:.3f}]"
+    assert e0[4] == "0.300 [{:.3f}, {:.3f}] @ 0.07 m".format(
+        *exact_bootstrap_interval(np.array(E0_FINAL) + 0.1, middle_three_mean)[:2]
+    )
+    assert e0[5:7] == ["not reached", "not reached"]
+    # P(E1 > E0): 24 of the 25 seed pairs won and one tie (0.4 vs 0.4) counted half
+    assert "P(E1 > E0) = 0.960 [" in text
+    assert "E1 vs E0: final success IQM 0.533 [0.400, 0.867] vs 0.200 [" in text
+    assert "epoch of 90% mean success: 3 vs not reached" in text
+
+
+def test_report_baselines_generalization_controls_and_missing(fabricated):
+    results, text = fabricated
+    assert "FetchPush (8 workers here, 8 published): at epoch 20 our median success is 1.000 [0.990, 1.000] " \
+           "against the published 0.98: ahead." in text  # fmt: skip
+    assert "FetchPickAndPlace (16 workers here, 16 published): at epoch 35 our median success is " \
+           "0.600 [0.500, 0.800] against the published 0.90: behind." in text  # fmt: skip
+    gen = table_row(text, "## Generalization", "gen-E0")
+    low, high, margin = exact_bootstrap_interval([0.6, 0.6, 0.4, 0.4, 0.6], middle_three_mean)
+    assert margin > 0.015
+    assert gen[1] == "[-0.15, 0.15, -0.15, 0.0]" and gen[4] == f"0.533 [{low:.3f}, {high:.3f}]"
+    assert "gen-E2 vs gen-E0: held-out success IQM 1.000 [1.000, 1.000] vs 0.333 [" in text
+    assert "P(gen-E2 > gen-E0) = 1.000 [1.000, 1.000], above 0.5" in text
+    assert "E1-alpha0 vs E1: final success IQM 0.533 [0.400, 0.867] vs 0.533 [0.400, 0.867]: the intervals overlap" in text
+    missing = text.split("## Missing", 1)[1]
+    for task, name in [("FetchPush", "E3"), ("FetchSlide", "E0"), ("FetchPush", "E0-nohindsight"), ("FetchSlide", "baselines")]:
+        assert f"| {task} | {name} | not run |" in missing
+    assert "| FetchPush | E2 | made with another config than the grid's: seed: saved 9, now 0 |" in missing
+    assert "Needs every main experiment on at least two non-sanity tasks; all present on: none." in text
+    # the hand-written conclusion survives the rebuild; figures are the report's own, the stale one is gone
+    assert "The human wrote this." in text and "old text" not in text
+    figures = sorted(p.name for p in results.glob("*.png"))
+    assert figures == ["baselines_vs_published.png", "curves_FetchPush.png", "probability_of_improvement.png"]
+    for name in figures:
+        assert f"]({name})" in text
+
+
+# ---------------------------------------------------------------- a tiny real grid, end to end
+
+
+@pytest.mark.slow
+def test_tiny_pointreach_grid_end_to_end(tmp_path):
+    grid_file = tmp_path / "grid.json"
+    grid_file.write_text(json.dumps({
+        "seeds": 2, "experiments": ["E2"], "tasks": {"PointReach": TINY},
+        "controls": {"gen-E0": {"exp": "E0", "set": {"env.goal_box": LEFT_HALF}, "tasks": {"PointReach": {}}}},
+    }))  # fmt: skip
+    results, runs_dir = tmp_path / "results", tmp_path / "runs"
+    argv = [sys.executable, "-m", "experiments.ablation", "--grid", str(grid_file)]
+    argv += ["--runs-dir", str(runs_dir), "--results-dir", str(results)]
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=root, env=FAST_ENV, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert sorted(p.name for p in (results / "PointReach" / "E2").iterdir()) == [
+        ablation.ATTENTION_FILE, run.CONFIG_FILE, runlog.CSV, runlog.JSONL, run.SUMMARY_FILE,
+    ]  # fmt: skip
+    assert sorted(p.name for p in (results / "PointReach" / "gen-E0").iterdir()) == sorted(ablation.RESULT_FILES)
+    rows = runlog.read_rows(results / "PointReach" / "gen-E0")
+    assert len(rows) == 4 and all(0.0 <= r[report.HELDOUT_SUCCESS] <= 1.0 for r in rows)
+    attention = json.loads((results / "PointReach" / "E2" / ablation.ATTENTION_FILE).read_text())
+    weights = np.asarray(attention["weights"])
+    assert weights.shape == (2, 1, 2, 2, 2)  # seeds, blocks, heads, state tokens (pos, vel), goal tokens
+    assert np.allclose(weights.sum(-1), 1.0, atol=1e-5)
+    assert attention["state_tokens"] == ["pos", "vel"] and attention["goal_tokens"] == ["goal[0]", "goal[1]"]
+    assert attention["epoch"] == 2 and attention["observations_per_seed"] == 16 * PointReach.default_config().episode_length
+    # a second call finds every pair done and runs nothing
+    again = subprocess.run(argv, capture_output=True, text=True, cwd=root, env=FAST_ENV, timeout=300)
+    assert again.returncode == 0 and "2 pairs: 0 todo, 0 resume, 2 done, 0 stale" in again.stdout
+    assert "phes_jax.run:" not in again.stderr
+    text = ablation_report.build(results, ablation.load_grid(grid_file), reps=200).read_text()
+    assert "![PointReach E2 attention](attention_PointReach_E2.png)" in text
+    assert (results / "attention_PointReach_E2.png").stat().st_size > 0
+    assert "| gen-E0 | [-1.0, 0.0, -1.0, 1.0] |" in text
+    assert "Every pair of the grid has results." in text
