@@ -15,18 +15,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from envs.base import (
-    GoalEnv,
-    State,
-    Token,
-    check_goal_box,
-    check_heldout,
-    check_tokens,
-    region_xy,
-    register,
-    replace_config,
-    require,
-)
+from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
+from envs.base import check_goal_box, check_heldout, region_xy
 
 
 @dataclasses.dataclass(frozen=True)

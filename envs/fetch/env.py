@@ -32,18 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.base import (
-    GoalEnv,
-    State,
-    Token,
-    check_goal_box,
-    check_heldout,
-    check_tokens,
-    region_xy,
-    register,
-    replace_config,
-    require,
-)
+from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
+from envs.base import check_goal_box, check_heldout, region_xy
 from envs.fetch.model import CONES, FetchModel, Physics, build
 
 GRIPPER_QUAT = jnp.array([1.0, 0.0, 1.0, 0.0])
