@@ -431,6 +431,14 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
         assert f"]({name})" in text
 
 
+def test_report_of_no_results_lists_every_pair_as_not_run(tmp_path):
+    grid = ablation.load_grid()
+    text = ablation_report.build(tmp_path, grid).read_text()
+    missing = text.split("## Missing", 1)[1]
+    assert missing.count("| not run |") == len(ablation.jobs(grid)) == 25
+    assert ablation_report.CONCLUSION_PLACEHOLDER in text and not list(tmp_path.glob("*.png"))
+
+
 # ---------------------------------------------------------------- a tiny real grid, end to end
 
 
