@@ -221,7 +221,9 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
             extra = dict(_settings(extra, f"{where} task {task!r}"))
             if "workers" in extra:
                 if exp != "baselines":
-                    raise cfg.ConfigError(f"{where}: 'workers' sets the baselines schedule; use it with exp 'baselines'")
+                    raise cfg.ConfigError(
+                        f"{where}: 'workers' sets the baselines schedule; use it with exp 'baselines'"
+                    )
                 extra = {**baselines_schedule(extra.pop("workers")), **extra}
             settings.append((task, common + tuple(extra.items())))
         task_settings = spec.get("task_settings", True)
@@ -389,10 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controls", help="comma-separated controls, or 'all'")
     p.add_argument("--only", choices=(MAIN, "controls"), help="every main experiment, or every control, only")
     p.add_argument("--runs-dir", default=str(RUNS), help=f"run folders (default: {RUNS})")
+    p.add_argument("--results-dir", default=str(RESULTS), help=f"copied results (default: {RESULTS.relative_to(ROOT)})")
     p.add_argument(
-        "--results-dir", default=str(RESULTS), help=f"copied results (default: {RESULTS.relative_to(ROOT)})"
+        "--dry-run", action="store_true", help="list the selected pairs, their state and command; run nothing"
     )
-    p.add_argument("--dry-run", action="store_true", help="list the selected pairs, their state and command; run nothing")
     return p
 
 
@@ -410,7 +412,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     for job, (where, diff) in zip(selected, states):
-        note = f" (made with another config: {'; '.join(diff)}; delete {job.folder(results_dir)} to rerun)" if diff else ""
+        note = (
+            f" (made with another config: {'; '.join(diff)}; delete {job.folder(results_dir)} to rerun)" if diff else ""
+        )
         print(f"{job.task:<18} {job.name:<15} {where:<7} phes_jax.run {shlex.join(job.argv)}{note}")
     counts = {s: sum(w == s for w, _ in states) for s in (TODO, RESUME, DONE, STALE)}
     print(f"{PROG}: {len(selected)} pairs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))

@@ -44,7 +44,9 @@ REFERENCE = "E0"
 SANITY_TASKS = ("FetchReach",)  # reported, but left out of the across-task aggregates
 SUCCESS, HELDOUT, TARGET = run_report.SUCCESS, run_report.HELDOUT_SUCCESS, run_report.TARGET
 LEVEL = 0.95
-CONCLUSION_START = "<!-- conclusion: written by hand; python -m experiments.report keeps what stands between these markers -->"
+CONCLUSION_START = (
+    "<!-- conclusion: written by hand; python -m experiments.report keeps what stands between these markers -->"
+)
 CONCLUSION_END = "<!-- end of conclusion -->"
 CONCLUSION_PLACEHOLDER = "_To be written by hand from the numbers above._"
 
@@ -197,7 +199,9 @@ def iqm(values: np.ndarray, reps: int, seed: int) -> Estimate:
 
 def improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Estimate:
     """Probability that a run of ``x`` beats one of ``y``, ``[seeds, tasks]`` each, averaged over tasks."""
-    return estimate((np.asarray(x, np.float64), np.asarray(y, np.float64)), metrics.probability_of_improvement, reps, seed)
+    return estimate(
+        (np.asarray(x, np.float64), np.asarray(y, np.float64)), metrics.probability_of_improvement, reps, seed
+    )
 
 
 def side_of_half(p: Estimate) -> str:
@@ -516,7 +520,9 @@ def generalization_section(ctx: Context) -> str:
         for r in gens:
             drop = iqm(r.final(SUCCESS) - r.final(HELDOUT), ctx.reps, ctx.seed)
             box = json.dumps(r.config["env_overrides"].get("goal_box"))
-            rows.append([r.name, box, str(ctx.final_iqm(r)), str(ctx.final_iqm(r, HELDOUT)), str(drop), r.summary["seeds"]])
+            rows.append(
+                [r.name, box, str(ctx.final_iqm(r)), str(ctx.final_iqm(r, HELDOUT)), str(drop), r.summary["seeds"]]
+            )
         header = [
             "run", "training goal box", "success, training region IQM [95% CI]", "success, held-out goals",
             "drop (training - held-out) per seed", "seeds",
@@ -540,7 +546,9 @@ def attention_section(ctx: Context) -> str:
         path = attention_plot.plot_attention(r.attention, ctx.folder / f"attention_{task}_{name}.png", f"{task} {name}")
         parts.append(f"![{task} {name} attention]({path.name})")
     if len(parts) == 1:
-        return parts[0] + "\n\nNo attention weights committed yet (`experiments.ablation` writes them after E2/E3 runs)."
+        return (
+            parts[0] + "\n\nNo attention weights committed yet (`experiments.ablation` writes them after E2/E3 runs)."
+        )
     return "\n\n".join(parts)
 
 

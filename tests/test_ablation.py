@@ -75,7 +75,9 @@ def test_controls_set_what_they_claim(committed):
         alpha0, e1 = ablation.resolve(jobs[(task, "E1-alpha0")]), ablation.resolve(jobs[(task, "E1")])
         assert alpha0.replay.kind == "phes" and alpha0.hparams.replay.alpha == 0.0
         assert {k for k, v in flat(alpha0).items() if flat(e1)[k] != v} == {"replay.alpha"}
-    nohindsight, e0 = ablation.resolve(jobs[("FetchPush", "E0-nohindsight")]), ablation.resolve(jobs[("FetchPush", "E0")])
+    nohindsight, e0 = ablation.resolve(jobs[("FetchPush", "E0-nohindsight")]), ablation.resolve(
+        jobs[("FetchPush", "E0")]
+    )
     assert nohindsight.replay.strategy == "none" and nohindsight.replay.relabel_probability == 0.0
     assert {k for k, v in flat(nohindsight).items() if flat(e0)[k] != v} == {"replay.strategy"}
     for workers, task in ((8, "FetchPush"), (8, "FetchSlide"), (16, "FetchPickAndPlace")):
@@ -117,7 +119,9 @@ def test_selection(committed):
     assert names(only) == [("FetchSlide", "E1-alpha0"), ("FetchSlide", "baselines")]
     assert {j.name for j in ablation.select(grid, only="main")} == set(grid.experiments)
     both = ablation.select(grid, exps="E3", controls="gen-E0,gen-E2")
-    assert names(both) == sorted([(t, "E3") for t in grid.task_names] + [("FetchPush", "gen-E0"), ("FetchPush", "gen-E2")])
+    assert names(both) == sorted(
+        [(t, "E3") for t in grid.task_names] + [("FetchPush", "gen-E0"), ("FetchPush", "gen-E2")]
+    )
     assert len(ablation.select(grid, controls="all")) == sum(len(c.settings) for c in grid.controls)
     for kwargs, message in [
         ({"tasks": "FetchPsh"}, "unknown task"),
@@ -176,9 +180,7 @@ def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
     assert where == ablation.STALE and diff == ["epochs: saved 7, now 2"]
     assert ablation.state(gen, runs_dir, results_dir) == (ablation.RESUME, [])
     grid_file = tmp_path / "grid.json"
-    grid_file.write_text(
-        json.dumps({"seeds": 2, "experiments": ["E0", "E2", "E3"], "tasks": {"PointReach": TINY}})
-    )
+    grid_file.write_text(json.dumps({"seeds": 2, "experiments": ["E0", "E2", "E3"], "tasks": {"PointReach": TINY}}))
     argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir)]
     assert ablation.main([*argv, "--dry-run"]) == 0
     out = capsys.readouterr().out
@@ -189,7 +191,9 @@ def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
     assert not ablation.jobs(ablation.load_grid(grid_file))[2].folder(runs_dir).exists()
     assert ablation.main([*argv, "--dry-run", "--set", "epochs=3"]) == 2
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"seeds": 2, "experiments": ["E0"], "tasks": {"PointReach": {"env.goal_box": [0, 2, 0, 1]}}}))
+    bad.write_text(
+        json.dumps({"seeds": 2, "experiments": ["E0"], "tasks": {"PointReach": {"env.goal_box": [0, 2, 0, 1]}}})
+    )
     assert ablation.main(["--grid", str(bad), "--dry-run"]) == 2
     assert "goal_box" in capsys.readouterr().err
 
@@ -280,7 +284,9 @@ def test_trainer_evaluates_on_training_and_heldout_goals():
     goals = np.asarray(test.goal[:, 0])
     assert goals.shape == (80, 2)
     assert np.all(goals[:40, 0] <= 0.0) and np.all(goals[40:, 0] > 0.0)  # training half, then the held-out half
-    assert {"eval/success", "eval/heldout_success", "eval/final_distance", "eval/heldout_final_distance"} <= set(metrics)
+    assert {"eval/success", "eval/heldout_success", "eval/final_distance", "eval/heldout_final_distance"} <= set(
+        metrics
+    )
     final = np.linalg.norm(np.asarray(test.ag[:, -1] - test.goal[:, -1]), axis=-1)
     assert float(metrics["eval/heldout_final_distance"]) == pytest.approx(final[40:].mean(), rel=1e-5)
     assert float(metrics["eval/final_distance"]) == pytest.approx(final[:40].mean(), rel=1e-5)
@@ -417,9 +423,16 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
     assert gen[1] == "[-0.15, 0.15, -0.15, 0.0]" and gen[4] == f"0.533 [{low:.3f}, {high:.3f}]"
     assert "gen-E2 vs gen-E0: held-out success IQM 1.000 [1.000, 1.000] vs 0.333 [" in text
     assert "P(gen-E2 > gen-E0) = 1.000 [1.000, 1.000], above 0.5" in text
-    assert "E1-alpha0 vs E1: final success IQM 0.533 [0.400, 0.867] vs 0.533 [0.400, 0.867]: the intervals overlap" in text
+    assert (
+        "E1-alpha0 vs E1: final success IQM 0.533 [0.400, 0.867] vs 0.533 [0.400, 0.867]: the intervals overlap" in text
+    )
     missing = text.split("## Missing", 1)[1]
-    for task, name in [("FetchPush", "E3"), ("FetchSlide", "E0"), ("FetchPush", "E0-nohindsight"), ("FetchSlide", "baselines")]:
+    for task, name in [
+        ("FetchPush", "E3"),
+        ("FetchSlide", "E0"),
+        ("FetchPush", "E0-nohindsight"),
+        ("FetchSlide", "baselines"),
+    ]:
         assert f"| {task} | {name} | not run |" in missing
     assert "| FetchPush | E2 | made with another config than the grid's: seed: saved 9, now 0 |" in missing
     assert "Needs every main experiment on at least two non-sanity tasks; all present on: none." in text
@@ -466,7 +479,10 @@ def test_tiny_pointreach_grid_end_to_end(tmp_path):
     assert weights.shape == (2, 1, 2, 2, 2)  # seeds, blocks, heads, state tokens (pos, vel), goal tokens
     assert np.allclose(weights.sum(-1), 1.0, atol=1e-5)
     assert attention["state_tokens"] == ["pos", "vel"] and attention["goal_tokens"] == ["goal[0]", "goal[1]"]
-    assert attention["epoch"] == 2 and attention["observations_per_seed"] == 16 * PointReach.default_config().episode_length
+    assert (
+        attention["epoch"] == 2
+        and attention["observations_per_seed"] == 16 * PointReach.default_config().episode_length
+    )
     # a second call finds every pair done and runs nothing
     again = subprocess.run(argv, capture_output=True, text=True, cwd=root, env=FAST_ENV, timeout=300)
     assert again.returncode == 0 and "2 pairs: 0 todo, 0 resume, 2 done, 0 stale" in again.stdout
