@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import jax
 import orbax.checkpoint as ocp
 
 KEEP = 2
@@ -32,9 +33,9 @@ class Checkpoints:
             options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, enable_async_checkpointing=False, create=True),
         )
 
-    def latest_epoch(self) -> int | None:
-        """Epochs done at the newest complete checkpoint, or None."""
-        return self._manager.latest_step()
+    def epochs(self) -> list[int]:
+        """Epochs done at every complete checkpoint, ascending."""
+        return sorted(self._manager.all_steps())
 
     def save(self, epoch: int, state: Any, meta: dict[str, Any]) -> None:
         """Writes ``state`` and ``meta`` as the checkpoint of ``epoch`` epochs done."""
@@ -48,7 +49,7 @@ class Checkpoints:
         """Reads the checkpoint of ``epoch``.
 
         Args:
-          epoch: a step listed by ``latest_epoch``.
+          epoch: a step listed by ``epochs``.
           abstract_state: a pytree of ``jax.ShapeDtypeStruct`` (``jax.eval_shape`` of init).
 
         Returns:
@@ -60,20 +61,52 @@ class Checkpoints:
         )
         return out["state"], out["meta"]
 
+    def restore_fields(self, epoch: int, abstract_fields: dict[str, Any], device: jax.Device) -> dict[str, Any]:
+        """Reads only some top-level fields of the checkpointed state, onto one device.
+
+        The other fields (the replay buffers, say) are not read. The arrays land on
+        ``device`` whatever devices the run was saved from, so a GPU run restores on a CPU.
+
+        Args:
+          epoch: a step listed by ``epochs``.
+          abstract_fields: field name of the train state -> its pytree of ``jax.ShapeDtypeStruct``.
+          device: where the restored arrays live.
+
+        Returns:
+          field name -> the restored pytree.
+        """
+        sharding = jax.sharding.SingleDeviceSharding(device)
+        item = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), abstract_fields)
+        out = self._manager.restore(
+            epoch,
+            args=ocp.args.Composite(
+                state=ocp.args.PyTreeRestore(
+                    item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item), partial_restore=True
+                )
+            ),
+        )
+        return out["state"]
+
     def close(self) -> None:
         """Releases the manager."""
         self._manager.close()
 
 
-def latest_epoch(folder: Path) -> int | None:
-    """Epochs done at the newest complete checkpoint in ``folder``, or None (also when it is missing)."""
+def saved_epochs(folder: Path) -> list[int]:
+    """Epochs done at every complete checkpoint in ``folder``, ascending; empty when it is missing (not created)."""
     if not Path(folder).is_dir():
-        return None
+        return []
     checkpoints = Checkpoints(folder)
     try:
-        return checkpoints.latest_epoch()
+        return checkpoints.epochs()
     finally:
         checkpoints.close()
 
 
-__all__ = ["KEEP", "Checkpoints", "latest_epoch"]
+def latest_epoch(folder: Path) -> int | None:
+    """Epochs done at the newest complete checkpoint in ``folder``, or None (also when it is missing)."""
+    epochs = saved_epochs(folder)
+    return epochs[-1] if epochs else None
+
+
+__all__ = ["KEEP", "Checkpoints", "latest_epoch", "saved_epochs"]

@@ -57,11 +57,28 @@ FLAGS = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are ``ConfigError`` (one line, exit 2 in ``main``)."""
 
     def error(self, message: str):
         raise cfg.ConfigError(message)
+
+
+def add_compile_cache(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--compile-cache DIR`` (read back by ``use_compile_cache``)."""
+    parser.add_argument(
+        "--compile-cache",
+        default=str(DEFAULT_CACHE),
+        metavar="DIR",
+        help="persistent XLA compilation cache, so that a rerun of the same config skips compiling; "
+        f"'off' disables it (default: {DEFAULT_CACHE})",
+    )
+
+
+def use_compile_cache(folder: str) -> None:
+    """Turns on the persistent compilation cache in ``folder`` (``--compile-cache``), unless it is 'off'."""
+    if folder != "off":
+        jax.config.update("jax_compilation_cache_dir", folder)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"CPU default: without a GPU (--size auto) the preset is scaled down by {cfg.PRESET_DIR / 'cpu.json'}:\n"
         f"  {json.dumps(cpu)}\n"
     )
-    p = _Parser(
+    p = Parser(
         prog=f"python -m {PROG}",
         description="Train DDPG + HER / PHES (E0-E3) on an MJX Fetch task; every output goes to one run folder.",
         epilog=epilog,
@@ -136,13 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="auto: the CPU default on a machine without a GPU, the preset as it is otherwise; "
         "full: the preset as it is; cpu: the CPU default anywhere (default: auto)",
     )
-    p.add_argument(
-        "--compile-cache",
-        default=str(DEFAULT_CACHE),
-        metavar="DIR",
-        help="persistent XLA compilation cache, so that rerunning or resuming a config skips compiling; "
-        f"'off' disables it (default: {DEFAULT_CACHE})",
-    )
+    add_compile_cache(p)
     p.add_argument(
         "--dry-run",
         action="store_true",
@@ -415,8 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.dry_run:
         return 0
-    if args.compile_cache != "off":
-        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
+    use_compile_cache(args.compile_cache)
     return execute(plan)
 
 

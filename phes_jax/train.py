@@ -83,6 +83,11 @@ class Trainer:
       init: ``init(rng, hparams: HParams) -> TrainState`` of one run.
       epoch: ``epoch(state) -> (state, metrics)`` of one run; ``metrics`` maps
         ``train/``, ``eval/`` and ``replay/`` names to scalars.
+      rollout: ``rollout(agent_state, rng, num, explore, trace=None) -> (episodes, env_metrics, traced)``,
+        the episodes that training (``explore=True``) and evaluation (``explore=False``) play:
+        ``num`` fresh episodes of ``T`` steps as ``Episodes``, the env's per-step metrics
+        averaged over them, and ``trace(env_state)`` of each of the ``T + 1`` batched env
+        states (reset, then after each step) with leaves ``[num, T + 1, ...]`` (None without ``trace``).
     """
 
     config: Config
@@ -93,6 +98,7 @@ class Trainer:
     steps_per_epoch: int
     init: Callable[[jax.Array, HParams], TrainState]
     epoch: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
+    rollout: Callable[..., tuple[Episodes, dict[str, jax.Array], Any]]
 
 
 def make_train(config: Config) -> Trainer:
@@ -136,19 +142,26 @@ def make_train(config: Config) -> Trainer:
         )
 
     def rollout(
-        agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool
-    ) -> tuple[Episodes, dict[str, jax.Array]]:
-        """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them."""
+        agent_state: ddpg.AgentState,
+        rng: jax.Array,
+        num: int,
+        explore: bool,
+        trace: Callable[[envs.State], Any] | None = None,
+    ) -> tuple[Episodes, dict[str, jax.Array], Any]:
+        """``num`` fresh episodes of ``T`` steps, the env's per-step metrics averaged over them, and
+        ``trace`` of every env state (``Trainer.rollout``)."""
         k_reset, k_steps = jax.random.split(rng)
         first = jax.vmap(env.reset)(jax.random.split(k_reset, num))
+        record = trace or (lambda _: None)
 
         def step(env_state, key):
             obs = env_state.obs
             action = agent.act(agent_state, obs["observation"], obs["desired_goal"], key, explore)
             next_state = jax.vmap(env.step)(env_state, action)
-            return next_state, (obs, action, {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics})
+            metrics = {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics}
+            return next_state, (obs, action, metrics, record(env_state))
 
-        last, (obs, action, step_metrics) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
+        last, (obs, action, step_metrics, traced) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
 
         def with_last(x, x_last):
             return jnp.swapaxes(jnp.concatenate([x, x_last[None]], axis=0), 0, 1)
@@ -159,14 +172,15 @@ def make_train(config: Config) -> Trainer:
             goal=jnp.swapaxes(obs["desired_goal"], 0, 1),
             action=jnp.swapaxes(action, 0, 1),
         )
-        return episodes, {k: jnp.mean(v) for k, v in step_metrics.items()}
+        traced = jax.tree.map(with_last, traced, record(last))
+        return episodes, {k: jnp.mean(v) for k, v in step_metrics.items()}, traced
 
     def final_success(episodes: Episodes, threshold: float | None = None) -> jax.Array:
         return jnp.mean(env.is_success(episodes.ag[:, -1], episodes.goal[:, -1], threshold))
 
     def cycle(state: TrainState, _) -> tuple[TrainState, dict[str, jax.Array]]:
         rng, k_rollout, k_add, k_relabel, k_updates = jax.random.split(state.rng, 5)
-        episodes, env_metrics = rollout(state.agent, k_rollout, config.num_envs, explore=True)
+        episodes, env_metrics, _ = rollout(state.agent, k_rollout, config.num_envs, explore=True)
         buffer_state = buffer.add(
             state.buffer, episodes, priority_fn=functools.partial(agent.td_error, state.agent), rng=k_add
         )
@@ -200,7 +214,7 @@ def make_train(config: Config) -> Trainer:
     def epoch(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         state, per_cycle = jax.lax.scan(cycle, state, None, length=config.cycles_per_epoch)
         rng, k_eval = jax.random.split(state.rng)
-        test, _ = rollout(state.agent, k_eval, config.eval_episodes, explore=False)
+        test, _, _ = rollout(state.agent, k_eval, config.eval_episodes, explore=False)
         metrics = {k: jnp.mean(v) for k, v in per_cycle.items()}
         metrics["eval/success"] = final_success(test)
         for tol in tolerances:
@@ -224,6 +238,7 @@ def make_train(config: Config) -> Trainer:
         steps_per_epoch=config.cycles_per_epoch * steps_per_cycle,
         init=init,
         epoch=epoch,
+        rollout=rollout,
     )
 
 

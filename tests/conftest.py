@@ -1,8 +1,10 @@
-"""Test setup: CPU only, float32, and one compiled MJX Fetch env per task per session."""
+"""Test setup: CPU only, float32, offscreen MuJoCo rendering, and one compiled MJX Fetch env per task per session."""
 
 import os
 
 os.environ["JAX_PLATFORMS"] = "cpu"
+# before any test module imports MuJoCo (which picks its GL backend on import), as phes_jax.render does
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import functools  # noqa: E402
 

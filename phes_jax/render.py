@@ -1,0 +1,419 @@
+"""``python -m phes_jax.render``: a video of a trained run's deterministic policy, drawn headless.
+
+    python -m phes_jax.render runs/NAME --out video.mp4 [--episodes 3] [--seed-index 0] [--point 0] \\
+        [--epoch E] [--seed 0] [--width 640] [--height 480] [--fps F] \\
+        [--azimuth 132] [--elevation -14] [--distance 2.5] [--lookat 1.3,0.75,0.55]
+
+The run folder's ``config.json`` is read as ``phes_jax.run --resume`` reads it,
+and ``train.make_train`` rebuilds its env and agent; of the checkpoint only
+the agent is read (not the replay buffers), and of its vmapped runs axis one
+run is kept. The episodes are the trainer's evaluation episodes
+(``Trainer.rollout`` without exploration), played as one batch in one jitted
+``lax.scan``. Each env state is then drawn with MuJoCo from the ``MjModel`` the
+env was built from: ``qpos``, ``mocap_pos`` and ``mocap_quat`` go into an
+``MjData``, ``mj_forward`` places every body, and the MJCF's ``target0`` site
+(the original's red goal sphere) is put at the desired goal. An episode of
+``T`` steps gives ``T + 1`` frames: the reset state, then the state after each step.
+
+``MUJOCO_GL`` is set to ``egl`` (offscreen, no display needed) before MuJoCo is
+imported unless it is set already (``osmesa`` and ``glfw`` are the others), so
+importing this module after MuJoCo leaves the backend MuJoCo picked. Bad input
+prints one line on stderr and exits with status 2 before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo is imported: render without a display
+
+import argparse  # noqa: E402
+import copy  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Callable, Iterable, Sequence  # noqa: E402
+
+import imageio.v2 as imageio  # noqa: E402
+import jax  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from flax import struct  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import envs  # noqa: E402
+from envs.fetch import TASKS  # noqa: E402
+from phes_jax import config as cfg  # noqa: E402
+from phes_jax import ddpg, run, train  # noqa: E402
+from phes_jax.checkpoint import Checkpoints, saved_epochs  # noqa: E402
+
+PROG = "phes_jax.render"
+MARKER_SITE = "target0"
+CHECKPOINTS = "checkpoints"
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """A free MuJoCo camera (``mjCAMERA_FREE``).
+
+    Attributes:
+      lookat: the point it looks at (metres, world frame).
+      distance: from that point (metres).
+      azimuth: heading, degrees.
+      elevation: pitch, degrees (negative: looking down).
+    """
+
+    lookat: tuple[float, float, float]
+    distance: float
+    azimuth: float
+    elevation: float
+
+
+# The original's render camera (gymnasium-robotics 1.4.2 fetch_env.py, DEFAULT_CAMERA_CONFIG).
+DEFAULT_CAMERA = Camera(lookat=(1.3, 0.75, 0.55), distance=2.5, azimuth=132.0, elevation=-14.0)
+
+
+@struct.dataclass
+class Frames:
+    """What the picture of an env state needs; leaves ``[episodes, T + 1, ...]`` (or one state's).
+
+    Attributes:
+      qpos: joint positions ``[..., nq]``.
+      mocap_pos: mocap body positions ``[..., nmocap, 3]``.
+      mocap_quat: mocap body orientations ``[..., nmocap, 4]``.
+      goal: the desired goal ``[..., 3]``.
+    """
+
+    qpos: np.ndarray
+    mocap_pos: np.ndarray
+    mocap_quat: np.ndarray
+    goal: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A checked render, ready to run (nothing compiled yet).
+
+    Attributes:
+      config: the run's saved config.
+      trainer: ``train.make_train(config)``.
+      checkpoints: the run's checkpoint folder.
+      epoch: the checkpoint drawn (epochs done).
+      run: the chosen run's index on the vmapped runs axis (``point * seeds + seed index``).
+      label: its sweep point (``""`` without a sweep).
+      out: the video file.
+    """
+
+    config: cfg.Config
+    trainer: train.Trainer
+    checkpoints: Path
+    epoch: int
+    run: int
+    label: str
+    out: Path
+
+
+def _number(kind: type, minimum: float | None = None, even: bool = False) -> Callable[[str], float]:
+    """An argparse ``type`` reading a finite ``kind`` (int or float) of at least ``minimum`` (and even, if asked)."""
+    need = {(int, False): "an integer", (int, True): "an even integer", (float, False): "a number"}[kind, even]
+    need += f" >= {minimum:g}" if minimum is not None else ""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
+        if not math.isfinite(value) or (minimum is not None and value < minimum) or (even and value % 2):
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _point(text: str) -> tuple[float, float, float]:
+    """An argparse ``type`` reading ``X,Y,Z`` (three finite numbers)."""
+    try:
+        point = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        point = ()
+    if len(point) != 3 or not all(map(math.isfinite, point)):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z (three numbers), got {text!r}")
+    return point
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser; its help lists every option with its default."""
+    p = run.Parser(
+        prog=f"python -m {PROG}",
+        description="Render episodes of a trained phes_jax.run run's deterministic policy (Fetch tasks) "
+        "to an mp4, headless, with the goal marked by a red sphere.",
+        allow_abbrev=False,
+    )
+    p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
+    p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write (overwritten if it exists)")
+    p.add_argument("--episodes", type=_number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
+    p.add_argument(
+        "--seed-index",
+        type=_number(int, 0),
+        default=0,
+        metavar="I",
+        help="which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)",
+    )
+    p.add_argument(
+        "--point",
+        type=_number(int, 0),
+        default=0,
+        metavar="P",
+        help="with a --sweep run: which grid point (0 ... points - 1, in the grid order of the --sweep values) plays "
+        "(default: 0)",
+    )
+    p.add_argument(
+        "--epoch",
+        type=_number(int, 1),
+        default=None,
+        metavar="E",
+        help="the checkpoint to draw, by epochs done (default: the latest)",
+    )
+    p.add_argument(
+        "--seed",
+        type=_number(int, 0),
+        default=0,
+        metavar="S",
+        help="PRNG seed of the episodes' resets (initial states and goals) (default: 0)",
+    )
+    p.add_argument("--width", type=_number(int, 16, even=True), default=640, help="frame width, pixels (default: 640)")
+    p.add_argument("--height", type=_number(int, 16, even=True), default=480, help="frame height, pixels (default: 480)")
+    p.add_argument(
+        "--fps",
+        type=_number(float, 1e-3),
+        default=None,
+        help="frames per second of the video (default: real time, 1 / the env step: 25 for Fetch)",
+    )
+    cam = DEFAULT_CAMERA
+    p.add_argument(
+        "--azimuth", type=_number(float), default=cam.azimuth, help=f"camera heading, degrees (default: {cam.azimuth:g})"
+    )
+    p.add_argument(
+        "--elevation",
+        type=_number(float),
+        default=cam.elevation,
+        help=f"camera pitch, degrees, negative looks down (default: {cam.elevation:g})",
+    )
+    p.add_argument(
+        "--distance",
+        type=_number(float, 1e-3),
+        default=cam.distance,
+        help=f"camera distance from --lookat, metres (default: {cam.distance:g})",
+    )
+    p.add_argument(
+        "--lookat",
+        type=_point,
+        default=cam.lookat,
+        metavar="X,Y,Z",
+        help="the point the camera looks at, metres (default: {:g},{:g},{:g}; the defaults are the original "
+        "gymnasium-robotics Fetch camera)".format(*cam.lookat),
+    )
+    run.add_compile_cache(p)
+    return p
+
+
+def prepare(args: argparse.Namespace) -> Plan:
+    """Checks every input of the command line; compiles nothing.
+
+    Raises:
+      ValueError: (``ConfigError`` and the stages' own config errors) the first bad input.
+    """
+    folder = Path(args.run)
+    if not folder.is_dir():
+        raise cfg.ConfigError(f"no run folder {folder}")
+    saved = folder / run.CONFIG_FILE
+    if not saved.is_file():
+        raise cfg.ConfigError(f"{folder} holds no {run.CONFIG_FILE}: it is no phes_jax.run run folder")
+    try:
+        config = cfg.from_dict(json.loads(saved.read_text()))
+    except json.JSONDecodeError as e:
+        raise cfg.ConfigError(f"{saved} is not valid JSON: {e}") from e
+    if config.env not in TASKS:
+        raise cfg.ConfigError(
+            f"{folder} is a {config.env} run: {config.env} has no MuJoCo model to render; "
+            f"rendering draws the Fetch tasks ({', '.join(TASKS)})"
+        )
+    labels = [label for label, _ in cfg.point_hparams(config)]
+    if args.seed_index >= config.seeds:
+        raise cfg.ConfigError(
+            f"--seed-index {args.seed_index} is out of range: the run has {config.seeds} seeds (0 ... {config.seeds - 1})"
+        )
+    if args.point >= len(labels):
+        grid = "; ".join(f"{i}: {label}" for i, label in enumerate(labels)) if labels != [""] else "it has no sweep"
+        raise cfg.ConfigError(f"--point {args.point} is out of range: the run has {len(labels)} sweep point(s) ({grid})")
+    epochs = saved_epochs(folder / CHECKPOINTS)
+    if not epochs:
+        raise cfg.ConfigError(
+            f"{folder} holds no checkpoint yet (phes_jax.run saves one every checkpoint_every epochs and at the end)"
+        )
+    epoch = epochs[-1] if args.epoch is None else args.epoch
+    if epoch not in epochs:
+        raise cfg.ConfigError(f"--epoch {epoch}: {folder} holds checkpoints of epochs {epochs} only")
+    out = Path(args.out)
+    if out.suffix.lower() != ".mp4":
+        raise cfg.ConfigError(f"--out {out}: the video is written as mp4; name a .mp4 file")
+    trainer = train.make_train(config)
+    return Plan(
+        config=config,
+        trainer=trainer,
+        checkpoints=folder / CHECKPOINTS,
+        epoch=epoch,
+        run=args.point * config.seeds + args.seed_index,
+        label=labels[args.point],
+        out=out,
+    )
+
+
+def restore_policy(plan: Plan) -> ddpg.AgentState:
+    """The chosen run's agent at the chosen checkpoint (of the train state, only the agent is read)."""
+    abstract = train.abstract_state(plan.trainer)
+    checkpoints = Checkpoints(plan.checkpoints)
+    try:
+        agents = checkpoints.restore_fields(plan.epoch, {"agent": abstract.agent}, jax.devices()[0])["agent"]
+    finally:
+        checkpoints.close()
+    return jax.tree.map(lambda x: x[plan.run], agents)
+
+
+def _frames(state: envs.State) -> Frames:
+    data = state.pipeline_state
+    return Frames(qpos=data.qpos, mocap_pos=data.mocap_pos, mocap_quat=data.mocap_quat, goal=state.obs["desired_goal"])
+
+
+def make_rollout(trainer: train.Trainer, episodes: int) -> Callable[[ddpg.AgentState, jax.Array], tuple[Frames, jax.Array]]:
+    """The jitted ``rollout(agent_state, rng) -> (frames, success)`` of ``episodes`` deterministic episodes.
+
+    They are the trainer's evaluation episodes (``Trainer.rollout`` with
+    ``explore=False``); ``success [episodes]`` is 1 where the last step reaches the
+    goal, as ``eval/success`` counts it.
+    """
+    env = trainer.env
+
+    def rollout(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[Frames, jax.Array]:
+        played, _, frames = trainer.rollout(agent_state, rng, episodes, False, _frames)
+        return frames, env.is_success(played.ag[:, -1], played.goal[:, -1])
+
+    return jax.jit(rollout)
+
+
+def play(plan: Plan, agent: ddpg.AgentState, episodes: int, seed: int) -> tuple[Frames, np.ndarray]:
+    """Compiles and plays ``episodes`` deterministic episodes from ``PRNGKey(seed)``; host arrays back."""
+    rng = jax.random.PRNGKey(seed)
+    t = time.perf_counter()
+    compiled = make_rollout(plan.trainer, episodes).lower(agent, rng).compile()
+    print(
+        f"{PROG}: compiled the rollout of {episodes} episodes in {time.perf_counter() - t:.1f} s "
+        "(or loaded it from the cache)",
+        file=sys.stderr,
+    )
+    return jax.device_get(compiled(agent, rng))
+
+
+class SceneRenderer:
+    """Draws states of one MuJoCo model offscreen, with the goal marked by the ``target0`` site.
+
+    Use as a context manager (or call ``close``): the GL context is released on exit.
+
+    Args:
+      model: the model the env was built from; it is copied (its offscreen buffer is
+        enlarged to the frame size in the copy), never changed.
+      camera: the view.
+      height, width: frame size in pixels.
+
+    Raises:
+      ValueError: the model has no ``target0`` site.
+    """
+
+    def __init__(self, model: mujoco.MjModel, camera: Camera, height: int, width: int):
+        self._model = copy.deepcopy(model)
+        buffer = self._model.vis.global_
+        buffer.offwidth, buffer.offheight = max(buffer.offwidth, width), max(buffer.offheight, height)
+        self._site = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_SITE, MARKER_SITE)
+        if self._site < 0:
+            raise ValueError(f"the model has no site {MARKER_SITE!r} to mark the goal with")
+        self._data = mujoco.MjData(self._model)
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._camera.lookat[:] = camera.lookat
+        self._camera.distance = camera.distance
+        self._camera.azimuth = camera.azimuth
+        self._camera.elevation = camera.elevation
+        self._renderer = mujoco.Renderer(self._model, height, width)
+
+    def draw(self, frame: Frames) -> np.ndarray:
+        """The picture of one state, ``[height, width, 3]`` uint8, with the marker at ``frame.goal``.
+
+        The marker's world position is written after the forward pass, which is
+        where the scene reads it; the marker has no mass or contact.
+        """
+        data = self._data
+        data.qpos[:] = frame.qpos
+        data.mocap_pos[:] = frame.mocap_pos
+        data.mocap_quat[:] = frame.mocap_quat
+        mujoco.mj_forward(self._model, data)
+        data.site_xpos[self._site] = frame.goal
+        self._renderer.update_scene(data, camera=self._camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        """Releases the renderer and its GL context."""
+        self._renderer.close()
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_video(path: Path, pictures: Iterable[np.ndarray], fps: float) -> int:
+    """Writes ``pictures`` (equal-size, even-sided uint8 RGB) to the mp4 ``path`` (H.264); returns how many."""
+    count = 0
+    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=2) as writer:
+        for picture in pictures:
+            writer.append_data(picture)
+            count += 1
+    return count
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command; returns the exit status (2 for bad input, before any compilation)."""
+    try:
+        args = build_parser().parse_args(argv)
+        plan = prepare(args)
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    run.use_compile_cache(args.compile_cache)
+    env = plan.trainer.env
+    frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
+    steps = frames.qpos.shape[1]
+    fps = args.fps or 1.0 / env.dt
+    camera = Camera(args.lookat, args.distance, args.azimuth, args.elevation)
+    plan.out.parent.mkdir(parents=True, exist_ok=True)
+    with SceneRenderer(env.fm.mj_model, camera, args.height, args.width) as scene:
+        pictures = (
+            scene.draw(jax.tree.map(lambda x: x[e, t], frames)) for e in range(args.episodes) for t in range(steps)
+        )
+        bar = tqdm(pictures, total=args.episodes * steps, desc="frames", unit="frame", dynamic_ncols=True)
+        count = write_video(plan.out, bar, fps)
+    which = f"seed index {args.seed_index}" + (f", sweep point {plan.label}" if plan.label else "")
+    successes = [int(s) for s in success]
+    print(
+        f"{PROG}: wrote {plan.out}: {count} frames ({args.episodes} episodes x {steps}), "
+        f"{args.width}x{args.height} at {fps:g} fps; {plan.config.env} epoch {plan.epoch}, {which}; "
+        f"episode successes {successes} ({sum(successes)} of {args.episodes})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
