@@ -34,6 +34,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Callable, Iterable, Sequence  # noqa: E402
 
@@ -155,37 +156,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
     p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write (overwritten if it exists)")
     p.add_argument("--episodes", type=_number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
-    p.add_argument(
-        "--seed-index",
-        type=_number(int, 0),
-        default=0,
-        metavar="I",
-        help="which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)",
-    )
-    p.add_argument(
-        "--point",
-        type=_number(int, 0),
-        default=0,
-        metavar="P",
-        help="with a --sweep run: which grid point (0 ... points - 1, in the grid order of the --sweep values) plays "
-        "(default: 0)",
-    )
-    p.add_argument(
-        "--epoch",
-        type=_number(int, 1),
-        default=None,
-        metavar="E",
-        help="the checkpoint to draw, by epochs done (default: the latest)",
-    )
-    p.add_argument(
-        "--seed",
-        type=_number(int, 0),
-        default=0,
-        metavar="S",
-        help="PRNG seed of the episodes' resets (initial states and goals) (default: 0)",
-    )
-    p.add_argument("--width", type=_number(int, 16, even=True), default=640, help="frame width, pixels (default: 640)")
-    p.add_argument("--height", type=_number(int, 16, even=True), default=480, help="frame height, pixels (default: 480)")
+    for flag, metavar, minimum, default, meaning in (
+        ("--seed-index", "I", 0, 0, "which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)"),
+        (
+            "--point",
+            "P",
+            0,
+            0,
+            "with a --sweep run: which grid point (0 ... points - 1, in the grid order of the --sweep values) "
+            "plays (default: 0)",
+        ),
+        ("--epoch", "E", 1, None, "the checkpoint to draw, by epochs done (default: the latest)"),
+        ("--seed", "S", 0, 0, "PRNG seed of the episodes' resets (initial states and goals) (default: 0)"),
+    ):
+        p.add_argument(flag, type=_number(int, minimum), default=default, metavar=metavar, help=meaning)
+    for flag, default in (("--width", 640), ("--height", 480)):
+        size = _number(int, 16, even=True)
+        p.add_argument(flag, type=size, default=default, help=f"frame {flag[2:]}, pixels (default: {default})")
     p.add_argument(
         "--fps",
         type=_number(float, 1e-3),
@@ -194,7 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cam = DEFAULT_CAMERA
     p.add_argument(
-        "--azimuth", type=_number(float), default=cam.azimuth, help=f"camera heading, degrees (default: {cam.azimuth:g})"
+        "--azimuth",
+        type=_number(float),
+        default=cam.azimuth,
+        help=f"camera heading, degrees (default: {cam.azimuth:g})",
     )
     p.add_argument(
         "--elevation",
@@ -244,11 +234,14 @@ def prepare(args: argparse.Namespace) -> Plan:
     labels = [label for label, _ in cfg.point_hparams(config)]
     if args.seed_index >= config.seeds:
         raise cfg.ConfigError(
-            f"--seed-index {args.seed_index} is out of range: the run has {config.seeds} seeds (0 ... {config.seeds - 1})"
+            f"--seed-index {args.seed_index} is out of range: the run has {config.seeds} seeds "
+            f"(0 ... {config.seeds - 1})"
         )
     if args.point >= len(labels):
         grid = "; ".join(f"{i}: {label}" for i, label in enumerate(labels)) if labels != [""] else "it has no sweep"
-        raise cfg.ConfigError(f"--point {args.point} is out of range: the run has {len(labels)} sweep point(s) ({grid})")
+        raise cfg.ConfigError(
+            f"--point {args.point} is out of range: the run has {len(labels)} sweep point(s) ({grid})"
+        )
     epochs = saved_epochs(folder / CHECKPOINTS)
     if not epochs:
         raise cfg.ConfigError(
@@ -288,7 +281,9 @@ def _frames(state: envs.State) -> Frames:
     return Frames(qpos=data.qpos, mocap_pos=data.mocap_pos, mocap_quat=data.mocap_quat, goal=state.obs["desired_goal"])
 
 
-def make_rollout(trainer: train.Trainer, episodes: int) -> Callable[[ddpg.AgentState, jax.Array], tuple[Frames, jax.Array]]:
+def make_rollout(
+    trainer: train.Trainer, episodes: int
+) -> Callable[[ddpg.AgentState, jax.Array], tuple[Frames, jax.Array]]:
     """The jitted ``rollout(agent_state, rng) -> (frames, success)`` of ``episodes`` deterministic episodes.
 
     They are the trainer's evaluation episodes (``Trainer.rollout`` with
@@ -377,39 +372,45 @@ class SceneRenderer:
 def write_video(path: Path, pictures: Iterable[np.ndarray], fps: float) -> int:
     """Writes ``pictures`` (equal-size, even-sided uint8 RGB) to the mp4 ``path`` (H.264); returns how many."""
     count = 0
-    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=2) as writer:
-        for picture in pictures:
-            writer.append_data(picture)
-            count += 1
+    with warnings.catch_warnings():
+        # ffmpeg starts as a subprocess, whose fork is followed at once by exec: JAX's warning that
+        # forking a multithreaded process may deadlock does not apply (no Python runs in the child)
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        writer = imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=2)
+        with writer:
+            for picture in pictures:
+                writer.append_data(picture)
+                count += 1
     return count
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the command; returns the exit status (2 for bad input, before any compilation)."""
-    try:
-        args = build_parser().parse_args(argv)
-        plan = prepare(args)
-    except ValueError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+    """Renders the video; returns the exit status (2 for bad input, before anything is compiled)."""
+    checked = run.check_inputs(PROG, build_parser(), prepare, argv)
+    if checked is None:
         return 2
+    args, plan = checked
+    which = f"{plan.config.env} epoch {plan.epoch}, seed index {args.seed_index}"
+    which += f", sweep point {plan.label}" if plan.label else ""
+    print(f"{PROG}: rendering {args.run}: {which}", file=sys.stderr)
     run.use_compile_cache(args.compile_cache)
     env = plan.trainer.env
-    frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
-    steps = frames.qpos.shape[1]
     fps = args.fps or 1.0 / env.dt
     camera = Camera(args.lookat, args.distance, args.azimuth, args.elevation)
-    plan.out.parent.mkdir(parents=True, exist_ok=True)
+    # the GL context first: a machine that cannot render fails in seconds, not after the compile
     with SceneRenderer(env.fm.mj_model, camera, args.height, args.width) as scene:
+        frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
+        steps = frames.qpos.shape[1]
+        plan.out.parent.mkdir(parents=True, exist_ok=True)
         pictures = (
             scene.draw(jax.tree.map(lambda x: x[e, t], frames)) for e in range(args.episodes) for t in range(steps)
         )
         bar = tqdm(pictures, total=args.episodes * steps, desc="frames", unit="frame", dynamic_ncols=True)
         count = write_video(plan.out, bar, fps)
-    which = f"seed index {args.seed_index}" + (f", sweep point {plan.label}" if plan.label else "")
     successes = [int(s) for s in success]
     print(
         f"{PROG}: wrote {plan.out}: {count} frames ({args.episodes} episodes x {steps}), "
-        f"{args.width}x{args.height} at {fps:g} fps; {plan.config.env} epoch {plan.epoch}, {which}; "
+        f"{args.width}x{args.height} at {fps:g} fps; {which}; "
         f"episode successes {successes} ({sum(successes)} of {args.episodes})"
     )
     return 0

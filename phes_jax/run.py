@@ -26,7 +26,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -403,14 +403,31 @@ def execute(plan: Plan) -> int:
     return status
 
 
+def check_inputs(
+    prog: str, parser: argparse.ArgumentParser, check: Callable[[argparse.Namespace], Any], argv: Sequence[str] | None
+) -> tuple[argparse.Namespace, Any] | None:
+    """``(args, check(args))`` of a command line; None after printing the first bad input on stderr.
+
+    Args:
+      prog: the command's name, which starts the error line (``PROG: error: ...``).
+      parser: the command's parser (a ``Parser``, whose errors are ``ConfigError``).
+      check: checks the parsed arguments and plans the command, raising ``ValueError`` on bad input.
+      argv: the arguments (None: ``sys.argv[1:]``).
+    """
+    try:
+        args = parser.parse_args(argv)
+        return args, check(args)
+    except ValueError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns the exit status (2 for bad input, before any compilation)."""
-    try:
-        args = build_parser().parse_args(argv)
-        plan = prepare(args)
-    except ValueError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+    checked = check_inputs(PROG, build_parser(), prepare, argv)
+    if checked is None:
         return 2
+    args, plan = checked
     config = plan.config
     device = jax.devices()[0]
     if _on_cpu():

@@ -1,6 +1,7 @@
 """The ``phes_jax.render`` command: bad input exits 2 before compiling; the checkpoint's chosen run is the one
 restored; a trained FetchReach run becomes a video whose frames show the arm moving and the goal marker at the goal."""
 
+import dataclasses
 import re
 
 import imageio.v2 as imageio
@@ -11,6 +12,7 @@ import pytest
 from phes_jax import config as cfg
 from phes_jax import render, run, train
 from phes_jax.checkpoint import Checkpoints
+from tests.conftest import fetch_env
 
 GAMMAS = (0.9, 0.95)
 
@@ -110,3 +112,96 @@ def test_the_chosen_run_of_the_chosen_epoch_is_restored(folders, tmp_path):
     assert float(agent.hparams.gamma) == pytest.approx(GAMMAS[1])
     other_seed = jax.tree.map(lambda x: x[2], state.agent.online.actor)
     assert not all(map(np.array_equal, jax.tree.leaves(agent.online.actor), jax.tree.leaves(other_seed)))
+
+
+# ---------------------------------------------------------------- a trained FetchReach run, rendered
+
+EPISODE = 10  # steps per episode (env.episode_length): 11 frames each
+WIDTH, HEIGHT, DISTANCE = 320, 240, 1.2  # the original's camera, closer: the 2 cm goal sphere spans ~10 pixels
+MARKER_TOLERANCE = 4.0  # pixels between the red blob's centroid and the goal's projection (the blob's radius ~5)
+
+
+@pytest.fixture(scope="module")
+def reach_run(tmp_path_factory):
+    """A FetchReach run of one tiny epoch (E0 at the smallest sizes), trained by the command itself."""
+    out = tmp_path_factory.mktemp("render-run") / "reach"
+    argv = [
+        "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--epochs", "1", "--cycles", "1", "--updates", "2",
+        "--batch-size", "32", "--eval-episodes", "2", "--set", "network.hidden=32",
+        "--set", f"env.episode_length={EPISODE}", "--out", str(out), "--compile-cache", "off",
+    ]  # fmt: skip
+    assert run.main(argv) == 0
+    return out
+
+
+def project(points: np.ndarray, camera: render.Camera, fovy: float) -> np.ndarray:
+    """Pixel ``(row, col)`` of world ``points [..., 3]`` in a free MuJoCo camera's ``HEIGHT x WIDTH`` picture.
+
+    MuJoCo's free camera sits at ``lookat - distance * forward`` with ``forward`` from azimuth
+    and elevation; the picture is an OpenGL perspective of vertical field of view ``fovy`` degrees.
+    """
+    az, el = np.radians(camera.azimuth), np.radians(camera.elevation)
+    forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    up = np.array([-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)])
+    right = np.cross(forward, up)
+    v = points - (np.asarray(camera.lookat) - camera.distance * forward)
+    depth, half = v @ forward, np.tan(np.radians(fovy) / 2)
+    x = (v @ right) / (depth * half * WIDTH / HEIGHT)
+    y = (v @ up) / (depth * half)
+    return np.stack([(1 - y) / 2 * HEIGHT, (1 + x) / 2 * WIDTH], axis=-1)
+
+
+def red_pixels(picture: np.ndarray) -> np.ndarray:
+    """``(row, col)`` of the pixels of the goal sphere's colour (pure red, shaded); nothing else in the scene is red."""
+    r, g, b = np.moveaxis(picture.astype(np.int16), -1, 0)
+    return np.argwhere((r > 100) & (r - g > 50) & (r - b > 50))
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings(r"ignore:os\.fork\(\) was called:RuntimeWarning")  # the reader's ffmpeg subprocess
+def test_a_trained_run_renders_with_the_goal_marker(reach_run, tmp_path, monkeypatch, capsys):
+    played, play = {}, render.play
+
+    def spy(*args):
+        played["frames"], played["success"] = out = play(*args)
+        return out
+
+    monkeypatch.setattr(render, "play", spy)
+    video = tmp_path / "videos" / "reach.mp4"  # the folder is created
+    argv = [
+        str(reach_run), "--out", str(video), "--episodes", "2", "--seed", "0", "--fps", "10",
+        "--width", str(WIDTH), "--height", str(HEIGHT), "--distance", str(DISTANCE), "--compile-cache", "off",
+    ]  # fmt: skip
+    assert render.main(argv) == 0
+    frames, success = played["frames"], played["success"]
+    steps = EPISODE + 1
+    assert frames.qpos.shape[:2] == frames.goal.shape[:2] == (2, steps)
+
+    reader = imageio.get_reader(video)
+    pictures = np.stack([p for p in reader])
+    assert reader.get_meta_data()["fps"] == 10
+    reader.close()
+    assert pictures.shape == (2 * steps, HEIGHT, WIDTH, 3) and pictures.dtype == np.uint8
+    assert all(p.std() > 20 for p in pictures), "blank frames"
+    episodes = pictures.reshape(2, steps, HEIGHT, WIDTH, 3)
+    for ep in episodes:  # the arm moves: a visible part of the picture changes within each episode
+        assert np.mean(np.abs(ep[-1].astype(np.int16) - ep[0]).max(-1) > 40) > 0.01
+
+    # the red sphere is drawn at the goal: its centroid is the goal's projection in every frame
+    camera = dataclasses.replace(render.DEFAULT_CAMERA, distance=DISTANCE)
+    where = project(frames.goal, camera, fetch_env("FetchReach").fm.mj_model.vis.global_.fovy)
+    for e in range(2):
+        for t in range(steps):
+            red = red_pixels(episodes[e, t])
+            assert len(red) >= 20, f"episode {e} frame {t}: no goal marker ({len(red)} red pixels)"
+            miss = np.linalg.norm(red.mean(0) - where[e, t])
+            assert miss < MARKER_TOLERANCE, f"episode {e} frame {t}: marker {miss:.1f} px from the goal"
+    # the two goals are far enough apart on screen that a marker left at the first goal fails above
+    assert np.linalg.norm(where[0, 0] - where[1, 0]) > 2 * MARKER_TOLERANCE
+
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    successes = [int(s) for s in success]
+    assert line == (
+        f"phes_jax.render: wrote {video}: {2 * steps} frames (2 episodes x {steps}), {WIDTH}x{HEIGHT} at 10 fps; "
+        f"FetchReach epoch 1, seed index 0; episode successes {successes} ({sum(successes)} of 2)"
+    )
