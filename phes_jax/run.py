@@ -33,7 +33,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -76,6 +76,23 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         raise cfg.ConfigError(message)
+
+
+def add_compile_cache(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--compile-cache DIR`` (read back by ``use_compile_cache``)."""
+    parser.add_argument(
+        "--compile-cache",
+        default=str(DEFAULT_CACHE),
+        metavar="DIR",
+        help="persistent XLA compilation cache, so that a rerun of the same config skips compiling; "
+        f"'off' disables it (default: {DEFAULT_CACHE})",
+    )
+
+
+def use_compile_cache(folder: str) -> None:
+    """Turns on the persistent compilation cache in ``folder`` (``--compile-cache``), unless it is 'off'."""
+    if folder != "off":
+        jax.config.update("jax_compilation_cache_dir", folder)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -150,13 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="auto: the CPU default on a machine without a GPU, the preset as it is otherwise; "
         "full: the preset as it is; cpu: the CPU default anywhere (default: auto)",
     )
-    p.add_argument(
-        "--compile-cache",
-        default=str(DEFAULT_CACHE),
-        metavar="DIR",
-        help="persistent XLA compilation cache, so that rerunning or resuming a config skips compiling; "
-        f"'off' disables it (default: {DEFAULT_CACHE})",
-    )
+    add_compile_cache(p)
     p.add_argument(
         "--dry-run",
         action="store_true",
@@ -531,15 +542,35 @@ def execute(plan: Plan) -> int:
     return status
 
 
+def check_inputs(
+    prog: str, parser: argparse.ArgumentParser, check: Callable[[argparse.Namespace], Any], argv: Sequence[str] | None
+) -> tuple[argparse.Namespace, Any] | None:
+    """``(args, check(args))`` of a command line; None after printing the first bad input on stderr.
+
+    Args:
+      prog: the command's name, which starts the error line (``PROG: error: ...``).
+      parser: the command's parser (a ``Parser``, whose errors are ``ConfigError``).
+      check: checks the parsed arguments and plans the command, raising ``ValueError`` on bad input.
+      argv: the arguments (None: ``sys.argv[1:]``).
+    """
+    try:
+        args = parser.parse_args(argv)
+        return args, check(args)
+    except ValueError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns the exit status (2 for bad input, before any compilation)."""
-    try:
-        args = build_parser().parse_args(argv)
+    def plan_run(args: argparse.Namespace) -> Plan:
         start_processes(args)
-        plan = prepare(args)
-    except ValueError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return prepare(args)
+
+    checked = check_inputs(PROG, build_parser(), plan_run, argv)
+    if checked is None:
         return 2
+    args, plan = checked
     config, mesh = plan.config, plan.trainer.mesh
     device = jax.devices()[0]
     if _on_cpu():
@@ -562,8 +593,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.dry_run:
         return 0
-    if args.compile_cache != "off":
-        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
+    use_compile_cache(args.compile_cache)
     return execute(plan)
 
 

@@ -98,6 +98,11 @@ class Trainer:
         deterministic test episodes and their ``eval/`` metrics. With a ``goal_box``
         the first ``eval_episodes`` have training-region goals, the next
         ``eval_episodes`` held-out goals, measured as ``eval/heldout_*``.
+      rollout: ``rollout(agent_state, rng, num, explore, trace=None) -> (episodes, env_metrics, traced)``,
+        the episodes that training (``explore=True``) and evaluation (``explore=False``) play:
+        ``num`` fresh episodes of ``T`` steps as ``Episodes``, the env's per-step metrics
+        averaged over them, and ``trace(env_state)`` of each of the ``T + 1`` batched env
+        states (reset, then after each step) with leaves ``[num, T + 1, ...]`` (None without ``trace``).
     """
 
     config: Config
@@ -110,6 +115,7 @@ class Trainer:
     init: Callable[[jax.Array, HParams], TrainState]
     epoch: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
     evaluate: Callable[[ddpg.AgentState, jax.Array], tuple[dict[str, jax.Array], Episodes]]
+    rollout: Callable[..., tuple[Episodes, dict[str, jax.Array], Any]]
 
 
 def make_mesh(config: Config, devices: Sequence[jax.Device] | None = None) -> Mesh:
@@ -181,23 +187,31 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
         return jax.lax.with_sharding_constraint(batch, env_split)
 
     def rollout(
-        agent_state: ddpg.AgentState, rng: jax.Array, num: int, explore: bool, heldout: jax.Array | None = None
-    ) -> tuple[Episodes, dict[str, jax.Array]]:
-        """``num`` fresh episodes of ``T`` steps, and the env's per-step metrics averaged over them.
+        agent_state: ddpg.AgentState,
+        rng: jax.Array,
+        num: int,
+        explore: bool,
+        heldout: jax.Array | None = None,
+        trace: Callable[[envs.State], Any] | None = None,
+    ) -> tuple[Episodes, dict[str, jax.Array], Any]:
+        """``num`` fresh episodes of ``T`` steps, the env's per-step metrics averaged over them, and
+        ``trace`` of every env state (``Trainer.rollout``).
 
         ``heldout`` (``[num]`` bool) draws the goals of the marked episodes from the held-out region.
         """
         k_reset, k_steps = jax.random.split(rng)
         keys = split_envs(jax.random.split(k_reset, num))
         first = split_envs(jax.vmap(env.reset)(keys) if heldout is None else jax.vmap(env.reset)(keys, heldout))
+        record = trace or (lambda _: None)
 
         def step(env_state, key):
             obs = env_state.obs
             action = agent.act(agent_state, obs["observation"], obs["desired_goal"], key, explore)
             next_state = split_envs(jax.vmap(env.step)(env_state, action))
-            return next_state, (obs, action, {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics})
+            metrics = {k: next_state.metrics[k] for k in STEP_METRICS if k in next_state.metrics}
+            return next_state, (obs, action, metrics, record(env_state))
 
-        last, (obs, action, step_metrics) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
+        last, (obs, action, step_metrics, traced) = jax.lax.scan(step, first, jax.random.split(k_steps, horizon))
 
         def with_last(x, x_last):
             return jnp.swapaxes(jnp.concatenate([x, x_last[None]], axis=0), 0, 1)
@@ -208,14 +222,15 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
             goal=jnp.swapaxes(obs["desired_goal"], 0, 1),
             action=jnp.swapaxes(action, 0, 1),
         )
-        return episodes, {k: jnp.mean(v) for k, v in step_metrics.items()}
+        traced = jax.tree.map(with_last, traced, record(last))
+        return episodes, {k: jnp.mean(v) for k, v in step_metrics.items()}, traced
 
     def final_success(episodes: Episodes, threshold: float | None = None) -> jax.Array:
         return jnp.mean(env.is_success(episodes.ag[:, -1], episodes.goal[:, -1], threshold))
 
     def cycle(state: TrainState, _) -> tuple[TrainState, dict[str, jax.Array]]:
         rng, k_rollout, k_add, k_relabel, k_updates = jax.random.split(state.rng, 5)
-        episodes, env_metrics = rollout(state.agent, k_rollout, config.num_envs, explore=True)
+        episodes, env_metrics, _ = rollout(state.agent, k_rollout, config.num_envs, explore=True)
         buffer_state = buffer.add(
             state.buffer, episodes, priority_fn=functools.partial(agent.td_error, state.agent), rng=k_add
         )
@@ -249,10 +264,10 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
     def evaluate(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[dict[str, jax.Array], Episodes]:
         n = config.eval_episodes
         if env.has_heldout_goals:
-            test, _ = rollout(agent_state, rng, 2 * n, explore=False, heldout=jnp.arange(2 * n) >= n)
+            test, _, _ = rollout(agent_state, rng, 2 * n, explore=False, heldout=jnp.arange(2 * n) >= n)
             parts = {"eval/": slice(0, n), HELDOUT: slice(n, 2 * n)}
         else:
-            test, _ = rollout(agent_state, rng, n, explore=False)
+            test, _, _ = rollout(agent_state, rng, n, explore=False)
             parts = {"eval/": slice(0, n)}
         metrics = {}
         for prefix, part in parts.items():
@@ -289,6 +304,7 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
         init=init,
         epoch=epoch,
         evaluate=evaluate,
+        rollout=rollout,
     )
 
 
