@@ -36,6 +36,7 @@ TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 # Physics presets: overrides of the original's options, measured side by side on FetchPush.
 PRESETS = {
     "default": {},
+    "iter4": {"iterations": 4, "ls_iterations": 8},
     "iter10": {"iterations": 10, "ls_iterations": 10},
     "sub10_iter10": {"n_substeps": 10, "timestep": 0.004, "iterations": 10, "ls_iterations": 10},
     "sub5_iter5_nofloor": {
