@@ -93,6 +93,47 @@ def time_steps(env, batch: int, n_steps: int, repeats: int) -> dict:
     }
 
 
+def stage_profile(env, batch: int, repeats: int) -> dict:
+    """Milliseconds per substep of each stage of ``physics.substep`` over ``batch`` envs.
+
+    Each stage is jitted and vmapped on its own and fed the previous stage's
+    output, from states after one random env step (the arm moving, contacts
+    present where the task has them). The stages' sum is close to one substep.
+    """
+    from mujoco import mjx
+
+    from envs.fetch import physics
+
+    m = env.sys
+    stages = {
+        "position: kinematics, collision, constraint rows": mjx.fwd_position,
+        "velocity, weld term, actuation, smooth acceleration": lambda m, d: mjx.fwd_acceleration(
+            m, mjx.fwd_actuation(m, physics.correct_reference(m, mjx.fwd_velocity(m, d)))
+        ),
+        "constraint solver": mjx.solve,
+        "integrator (Euler, implicit damping)": mjx.euler,
+    }
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_size), minval=-1.0, maxval=1.0)
+    data = jax.jit(jax.vmap(env.step))(state, actions).pipeline_state
+    out = {"batch": batch, "iterations": env.config.iterations, "ls_iterations": env.config.ls_iterations, "ms": {}}
+    for name, fn in stages.items():
+        with jax.default_matmul_precision(env.config.matmul_precision):
+            run = jax.jit(jax.vmap(partial(fn, m)))
+            nxt = jax.block_until_ready(run(data))
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(run(data))
+                times.append(time.perf_counter() - t0)
+        out["ms"][name] = float(np.median(times) * 1e3)
+        data = nxt
+    total = sum(out["ms"].values())
+    out["share"] = {k: v / total for k, v in out["ms"].items()}
+    return out
+
+
 def preset_fidelity(overrides: dict) -> dict:
     """FetchPush deviations from the original under a physics preset, and whether the bounds hold."""
     env = envs.make("FetchPush", **overrides)
@@ -132,6 +173,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=20, help="env steps per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls (median reported)")
     p.add_argument("--presets", nargs="*", choices=sorted(PRESETS), help="FetchPush presets to time (default: all)")
+    p.add_argument(
+        "--profile", nargs="*", choices=sorted(PRESETS), default=[],
+        help="FetchPush presets whose substep stages are timed apart at the last batch size",
+    )
     args = p.parse_args(argv)
     if args.original_python and not Path(args.original_python).exists():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")
@@ -171,6 +216,12 @@ def main(argv: list[str] | None = None) -> None:
             result["presets"][name] = entry
             path.write_text(json.dumps(result, indent=2))
             print("preset", name, f"{entry['speed']['steps_per_s']:.0f}", entry.get("fidelity", {}).get("worst"), flush=True)
+    for name in args.profile:
+        result.setdefault("profile", {})[name] = stage_profile(
+            envs.make("FetchPush", **PRESETS[name]), batches[-1], repeats
+        )
+        path.write_text(json.dumps(result, indent=2))
+        print("profile", name, {k: f"{v:.2f} ms" for k, v in result["profile"][name]["ms"].items()}, flush=True)
     if args.original_python:
         orig = original_speed(args.original_python, 2.0 if small else args.original_seconds, list(tasks))
         result["original"] = orig

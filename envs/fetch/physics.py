@@ -71,7 +71,8 @@ def weld_jdotv(m: mjx.Model, d: mjx.Data, eq: int) -> jax.Array:
     return jnp.concatenate([trans, rot])
 
 
-def _correct_reference(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def correct_reference(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """Subtracts every weld's :func:`weld_jdotv` from its rows' ``efc_aref`` (``d`` after the velocity stage)."""
     if m.neq == 0:
         return d
     jdv = jnp.concatenate([weld_jdotv(m, d, eq) for eq in range(m.neq)])
@@ -85,7 +86,7 @@ def substep(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     """``mjx.step`` with the C engine's weld reference correction (see the module docstring)."""
     d = mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
-    d = _correct_reference(m, d)
+    d = correct_reference(m, d)
     d = mjx.fwd_actuation(m, d)
     d = mjx.fwd_acceleration(m, d)
     d = mjx.solve(m, d)
