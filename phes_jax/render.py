@@ -293,7 +293,7 @@ def make_rollout(
     env = trainer.env
 
     def rollout(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[Frames, jax.Array]:
-        played, _, frames = trainer.rollout(agent_state, rng, episodes, False, _frames)
+        played, _, frames = trainer.rollout(agent_state, rng, episodes, explore=False, trace=_frames)
         return frames, env.is_success(played.ag[:, -1], played.goal[:, -1])
 
     return jax.jit(rollout)
