@@ -98,7 +98,7 @@ class Trainer:
         deterministic test episodes and their ``eval/`` metrics. With a ``goal_box``
         the first ``eval_episodes`` have training-region goals, the next
         ``eval_episodes`` held-out goals, measured as ``eval/heldout_*``.
-      rollout: ``rollout(agent_state, rng, num, explore, trace=None) -> (episodes, env_metrics, traced)``,
+      rollout: ``rollout(agent_state, rng, num, explore, heldout=None, trace=None) -> (episodes, env_metrics, traced)``,
         the episodes that training (``explore=True``) and evaluation (``explore=False``) play:
         ``num`` fresh episodes of ``T`` steps as ``Episodes``, the env's per-step metrics
         averaged over them, and ``trace(env_state)`` of each of the ``T + 1`` batched env
