@@ -92,6 +92,9 @@ class Config:
       batch_size: transitions per gradient step.
       eval_episodes: deterministic test episodes per epoch, run as one batch.
       checkpoint_every: epochs between checkpoints (the last epoch is always saved).
+      target_every: gradient steps between polyak target updates, counted over the whole
+        run (baselines HER: one per 40 updates, i.e. per cycle of its 40); 0 updates the
+        targets once per cycle, after its updates.
       replay: static replay options (``replay.ReplayConfig``).
       network: static network options (``networks.NetworkConfig``).
       ddpg: static agent options (``ddpg.DDPGConfig``).
@@ -115,6 +118,7 @@ class Config:
     env_overrides: tuple[tuple[str, Any], ...] = ()
     seed: int = 0
     checkpoint_every: int = 5
+    target_every: int = 0
     sweep: tuple[tuple[str, tuple[float, ...]], ...] = ()
     description: str = ""
 
@@ -145,6 +149,7 @@ class Config:
         for name in _POSITIVE_INTS:
             _require_int(getattr(self, name), name, minimum=1)
         _require_int(self.seed, "seed", minimum=0)
+        _require_int(self.target_every, "target_every", minimum=0)
         _require(isinstance(self.env, str) and self.env, "env", "must be a task name such as FetchPush")
         for section in SECTIONS:
             try:
@@ -256,7 +261,7 @@ _POSITIVE_INTS = (
     "eval_episodes",
     "checkpoint_every",
 )
-_TOP_STATIC = (*_POSITIVE_INTS, "env", "seed", "description")
+_TOP_STATIC = (*_POSITIVE_INTS, "env", "seed", "target_every", "description")
 
 
 def _require(cond: bool, key: str, message: str) -> None:

@@ -241,6 +241,9 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
             batch, indices = buffer.sample(buffer_state, key, config.batch_size, progress(updates))
             agent_state, metrics, td_abs = agent.update(agent_state, batch)
             buffer_state = buffer.update_priorities(buffer_state, indices, td_abs)
+            if config.target_every:
+                due = (updates + 1) % config.target_every == 0
+                agent_state = jax.lax.cond(due, agent.update_target, lambda s: s, agent_state)
             return (agent_state, buffer_state, updates + 1), metrics
 
         (agent_state, buffer_state, updates), metrics = jax.lax.scan(
@@ -248,7 +251,8 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
             (agent_state, buffer_state, state.updates),
             jax.random.split(k_updates, config.updates_per_cycle),
         )
-        agent_state = agent.update_target(agent_state)
+        if not config.target_every:
+            agent_state = agent.update_target(agent_state)
         metrics = {k: jnp.mean(v) for k, v in metrics.items()}
         metrics["train/success"] = final_success(episodes)
         metrics.update({f"train/{k}": v for k, v in env_metrics.items()})

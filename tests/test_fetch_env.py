@@ -126,7 +126,7 @@ def test_observation_slices_mean_what_the_original_means(task):
     env = fetch_env(task)
     ours = fetch_run(task)["sequences"]["obs_layout"]["obs"][:6]
     ref = lambda k: _ref(task, f"obs_layout/{k}")
-    # positions: MJX drifts from MuJoCo C by up to ~3 mm over 5 steps (see MJX_FREE_SPACE_BOUND)
+    # positions and velocities over the run's first 5 steps: within the free-space bound
     tol = 5e-3
     assert np.abs(ours[:, 0:3] - ref("grip_xpos")).max() < tol
     assert np.abs(ours[:, 0:3] - ref("obs")[:, 0:3]).max() < tol
@@ -182,10 +182,9 @@ def test_free_space_model_follows_the_original(task):
         assert dev.max() <= 5e-3, (name, dev.max())
 
 
-# MJX's own drift from MuJoCo C on this model (measured: 7-12 mm over 50 free-space steps on
-# FetchReach and FetchPush, in float32 and float64 alike, while the C engine on the same MJCF
-# stays within 0.7 mm of the original). The bound pins the engine gap so it cannot grow unnoticed.
-MJX_FREE_SPACE_BOUND = 20e-3
+# The bound. MJX without the C engine's weld reference term (envs.fetch.physics)
+# drifted 7-12 mm here; with it the MJX env's free-space paths stay within 1.5 mm.
+MJX_FREE_SPACE_BOUND = 5e-3
 
 
 @pytest.mark.mjx_replay

@@ -178,3 +178,18 @@ def test_param_counts_match_the_networks():
     assert counts["actor"] == (6 * 64 + 64) + (64 * 64 + 64) + (64 * 2 + 2)
     assert counts["critic"] == (8 * 64 + 64) + (64 * 64 + 64) + (64 + 1)
     assert counts["total"] == counts["actor"] + counts["critic"]
+
+
+def test_target_every_counts_gradient_steps():
+    """target_every = updates_per_cycle is the once-per-cycle update; every step is not."""
+    small = dict(seeds=1, epochs=1, cycles_per_epoch=1, updates_per_cycle=4, num_envs=4, eval_episodes=4)
+    targets = {}
+    for every in (0, 4, 1):
+        run = Run(make_config(target_every=every, **small))
+        state, _ = run.train(1)
+        targets[every] = jax.tree.leaves(jax.device_get(state.agent.target))
+    for a, b in zip(targets[0], targets[4]):
+        np.testing.assert_array_equal(a, b)
+    assert max(float(np.abs(a - b).max()) for a, b in zip(targets[0], targets[1])) > 1e-6
+    with pytest.raises(cfg.ConfigError, match="target_every"):
+        make_config(target_every=-1)

@@ -66,7 +66,12 @@ class FetchConfig:
     """Every constant of a Fetch task (the original's values by default) and the physics options.
 
     Task constants are those of the original's ``__init__``; ``n_substeps * timestep``
-    must stay the original's 0.04 s control period. ``iterations``, ``ls_iterations``,
+    must stay the original's 0.04 s control period. The solver runs 10 Newton and 10
+    line-search iterations, not the original's 100 / 50: in float32 the original's
+    tolerance (1e-8) is never met, so MJX would run all of them every substep,
+    while 10 / 10 give the same fidelity numbers as 100 / 50 (FetchPush and
+    FetchPickAndPlace, ``experiments/results/fidelity_iterations_cpu.json``) at
+    3.5x the speed. ``iterations``, ``ls_iterations``,
     ``cone``, ``floor_contact``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
     ``goal_box`` (``(x_min, x_max, y_min, y_max)`` in metres from the centre of the
     goal range, within ``[-target_range, target_range]``) restricts the training
@@ -89,8 +94,8 @@ class FetchConfig:
     min_object_gripper_distance: float = 0.1
     n_substeps: int = 20
     timestep: float = 0.002
-    iterations: int = 100
-    ls_iterations: int = 50
+    iterations: int = 10
+    ls_iterations: int = 10
     cone: str = "pyramidal"
     floor_contact: bool = True
     puck_sides: int = 16
