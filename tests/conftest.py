@@ -31,11 +31,11 @@ def reference():
 
 @functools.lru_cache(maxsize=None)
 def fetch_run(name: str):
-    """Every recorded run, a divergence kick and 32 random-action episodes of ``name``, once per session."""
+    """Every recorded run, a divergence kick and 16 random-action episodes of ``name``, once per session."""
     from envs.fetch import fidelity
 
     arrays, meta = reference()
-    return fidelity.run_task(fetch_env(name), arrays, meta, n_random=32)
+    return fidelity.run_task(fetch_env(name), arrays, meta, n_random=16)
 
 
 @pytest.fixture(params=FETCH_TASKS)

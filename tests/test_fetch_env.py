@@ -244,7 +244,11 @@ def test_random_actions_stay_physical(task):
     assert np.isfinite(obs).all() and np.isfinite(qpos).all()
     assert run["diverged"].sum() == 0
     fingers = qpos[..., env.fm.finger_qpos_adr]
-    assert fingers.min() > -2e-3 and fingers.max() < 0.05 + 5e-3
+    # the finger limits are soft: the original's own recorded runs press up to ~2 mm past them
+    arrays, _ = reference()
+    sl = slice(9, 11) if env.config.has_object else slice(3, 5)
+    ref = np.concatenate([arrays[k][..., sl].ravel() for k in arrays if k.startswith(fidelity.PREFIX[task] + "/") and k.endswith("/obs")])
+    assert fingers.min() > min(ref.min(), 0.0) - 1e-3 and fingers.max() < max(ref.max(), 0.05) + 1e-3
     if env.config.has_object:
         obj = obs[..., 3:6]
         table = env.fm.mj_model.geom("table0")

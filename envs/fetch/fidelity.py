@@ -13,7 +13,6 @@ README reports.
 from __future__ import annotations
 
 import json
-from functools import partial
 from pathlib import Path
 
 import jax
@@ -89,13 +88,11 @@ def rollout(env: FetchEnv, state: State, actions: jax.Array) -> dict[str, jax.Ar
     }
 
 
-@partial(jax.jit, static_argnums=(0, 6))
-def _run_batch(env: FetchEnv, qpos, qvel, goal, actions, rng, n_random: int):
-    """Recorded start states and ``n_random`` fresh resets, rolled out in one vmapped scan."""
-    recorded = jax.vmap(partial(state_at, env))(qpos, qvel, goal)
-    fresh = jax.vmap(env.reset)(jax.random.split(rng, n_random))
-    states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), recorded, fresh)
-    return jax.vmap(partial(rollout, env))(states, actions)
+# One episode at a time: on a CPU a vmapped MJX rollout of a few dozen episodes runs
+# for tens of minutes, one env at a time takes seconds per episode after one compile.
+_rollout = jax.jit(rollout, static_argnums=0)
+_state_at = jax.jit(state_at, static_argnums=0)
+_reset = jax.jit(lambda env, rng: env.reset(rng), static_argnums=0)
 
 
 def kick_state(env: FetchEnv) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +104,7 @@ def kick_state(env: FetchEnv) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random: int, seed: int = 0) -> dict:
-    """Replays the task's recorded runs, a divergence kick and ``n_random`` random-action episodes.
+    """Replays the task's recorded runs, a divergence kick and ``n_random`` random-action episodes, one at a time.
 
     The recorded runs are the 50-step sequences plus ``obs_layout`` (its 5
     actions padded with zeros). ``kick`` starts from :func:`kick_state` with
@@ -127,16 +124,10 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
     actions = [np.pad(arrays[f"{p}/{n}/actions"], ((0, T - arrays[f"{p}/{n}/actions"].shape[0]), (0, 0))) for n in names]
     actions.append(rng.uniform(-1, 1, (T, A)))
     actions = np.concatenate([np.stack(actions), rng.uniform(-1, 1, (n_random, T, A))])
-    out = _run_batch(
-        env,
-        np.stack([q for q, _ in starts]),
-        np.stack([v for _, v in starts]),
-        np.stack(goals),
-        actions,
-        jax.random.PRNGKey(seed),
-        n_random,
-    )
-    out = jax.tree.map(np.asarray, out)
+    states = [_state_at(env, q, v, g) for (q, v), g in zip(starts, goals)]
+    states += [_reset(env, k) for k in jax.random.split(jax.random.PRNGKey(seed), n_random)]
+    paths = [jax.tree.map(np.asarray, _rollout(env, st, a)) for st, a in zip(states, actions)]
+    out = jax.tree.map(lambda *x: np.stack(x), *paths)
     names.append("kick")
     k = len(names)
     return {
