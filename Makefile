@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity ablation ablation-report
+.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity ablation ablation-report gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -54,3 +54,18 @@ ablation: install
 
 ablation-report: install
 	$(BIN)/python -m experiments.report
+
+# What the GPU image (Python 3.12, jax and flax preinstalled, no network) lacks, packed for the device's
+# carry: .gpu/site.tgz (this project's physics packages) and .gpu/ref.tgz (the original, for bench_envs).
+# experiments/gpu_benchmarks.sh unpacks both. The MuJoCo viewer (experimental/), MJX's test data and the
+# asset trees of non-Fetch robots are left out to fit the carry limit.
+GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
+	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
+gpu-bundle:
+	rm -rf .gpu && mkdir -p .gpu/site .gpu/ref
+	$(GPU_PIP) --target .gpu/site mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 jaxopt==0.8.5 trimesh==5.2.5 \
+		tensorboardX==2.6.5 glfw==2.11.1 pyopengl==4.0.0 ml_collections==1.1.0
+	$(GPU_PIP) --target .gpu/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6
+	rm -rf .gpu/site/mujoco/experimental .gpu/site/mujoco/mjx/test_data .gpu/ref/mujoco/experimental
+	cd .gpu/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
+	tar czf .gpu/site.tgz -C .gpu/site . && tar czf .gpu/ref.tgz -C .gpu/ref . && rm -rf .gpu/site .gpu/ref

@@ -154,11 +154,10 @@ def original_speed(python: str, seconds: float, tasks: list[str]) -> dict:
     """Runs the original's benchmark in the side environment and returns its JSON."""
     script = Path(__file__).parent / "reference" / "bench_original.py"
     out = subprocess.run(
-        [python, str(script), "--seconds", str(seconds), "--tasks", *tasks],
-        check=True,
-        capture_output=True,
-        text=True,
+        [python, str(script), "--seconds", str(seconds), "--tasks", *tasks], capture_output=True, text=True
     )
+    if out.returncode != 0:
+        raise RuntimeError(f"{script.name} exited {out.returncode}; its stderr ends:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout)
 
 

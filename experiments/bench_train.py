@@ -35,6 +35,7 @@ after every measurement, so a run cut short keeps what it measured;
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import platform
 import time
@@ -81,26 +82,40 @@ def make_config(exp: str, overrides: dict[str, Any]) -> cfg.Config:
 
 
 class Measured:
-    """A trainer compiled ahead of time, with its compile time.
+    """A trainer lowered and compiled ahead of time, with its compile time.
 
     Args:
       config: the run's config.
       compiler_options: XLA options for both compiles (``--small`` only).
       devices: the devices to split the run over (``train.make_mesh``); default: the first device.
+      compile: compile now; with False, ``compile()`` does it later (possibly in another
+        thread: lowering, which traces Python, is done here in the caller's thread).
     """
 
     def __init__(
-        self, config: cfg.Config, compiler_options: dict[str, Any], devices: Sequence[jax.Device] | None = None
+        self,
+        config: cfg.Config,
+        compiler_options: dict[str, Any],
+        devices: Sequence[jax.Device] | None = None,
+        compile: bool = True,
     ):
-        self.config = config
+        self.config, self.options = config, compiler_options
         self.trainer = train.make_train(config, None if devices is None else train.make_mesh(config, devices))
         init, epoch = train.batched(self.trainer)
         self.inputs = train.run_inputs(self.trainer)
+        self.lowered = (init.lower(*self.inputs), epoch.lower(train.abstract_state(self.trainer)))
+        self.compiled_with = 1
+        if compile:
+            self.compile()
+
+    def compile(self) -> "Measured":
+        """Compiles both programs (``compile_s``: wall time of this) and draws a fresh state."""
         t = time.perf_counter()
-        self.init = init.lower(*self.inputs).compile(compiler_options=compiler_options)
-        self.restart()
-        self.epoch = epoch.lower(self.state).compile(compiler_options=compiler_options)
+        self.init, self.epoch = (lowered.compile(compiler_options=self.options) for lowered in self.lowered)
         self.compile_s = time.perf_counter() - t
+        self.lowered = None
+        self.restart()
+        return self
 
     def restart(self) -> None:
         """A fresh train state (epoch 0), without compiling again."""
@@ -132,6 +147,27 @@ class Compiled:
             self.cache[key] = Measured(config, self.options)
         return self.cache[key]
 
+    def prefetch(self, configs: Sequence[cfg.Config], workers: int) -> None:
+        """Compiles the configs not yet cached, ``workers`` at a time in threads.
+
+        XLA compiles each program on one thread for most of its time, so
+        concurrent compiles cut the wall clock of many variants; each one's
+        ``compile_s`` is then its own wall time under that contention
+        (``compiled_with``: how many were compiled together).
+        """
+        pending = {}
+        for config in configs:
+            key = cfg.dumps(config)
+            if key not in self.cache and key not in pending:
+                pending[key] = Measured(config, self.options, compile=False)
+        if not pending:
+            return
+        with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
+            list(pool.map(Measured.compile, pending.values()))
+        for key, m in pending.items():
+            m.compiled_with = min(len(pending), max(1, workers))
+            self.cache[key] = m
+
 
 def scaled(base: cfg.Config, num_envs: int, preset_envs: int) -> dict[str, Any]:
     """Overrides running ``base`` at ``num_envs`` envs with its data-to-update ratio kept."""
@@ -161,11 +197,17 @@ class Results:
         self.path.write_text(json.dumps(self.data, indent=2) + "\n")
 
 
+def sps_config(exp: str, num_envs: int, base: dict[str, Any]) -> cfg.Config:
+    """``exp`` with one seed at ``num_envs`` envs, its data-to-update ratio kept."""
+    preset = make_config(exp, base)
+    return make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs)})
+
+
 def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
+    compiled.prefetch([sps_config(exp, n, base) for n in args.envs for exp in EXPERIMENTS], args.compile_workers)
     for num_envs in args.envs:
         for exp in EXPERIMENTS:
-            preset = make_config(exp, base)
-            config = make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs)})
+            config = sps_config(exp, num_envs, base)
             m = compiled.get(config)
             m.restart()
             median, times = m.median_epoch(args.repeats)
@@ -179,6 +221,7 @@ def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) 
                     "batch_size": config.batch_size,
                     "steps_per_epoch": m.trainer.steps_per_epoch,
                     "compile_s": m.compile_s,
+                    "compiled_with": m.compiled_with,
                     "epoch_s_median": median,
                     "epoch_s": times,
                     "sps": m.trainer.steps_per_epoch / median,
@@ -191,8 +234,12 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
     preset = make_config("E0", base)
     num_envs = args.envs[0]
     medians = {}
-    for seeds in (1, args.seeds):
-        config = make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs)})
+    configs = {
+        seeds: make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs)})
+        for seeds in (1, args.seeds)
+    }
+    compiled.prefetch(list(configs.values()), args.compile_workers)
+    for seeds, config in configs.items():
         m = compiled.get(config)
         m.restart()
         medians[seeds], times = m.median_epoch(args.repeats)
@@ -215,31 +262,46 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
 def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
     for env in args.to90_envs:
         preset = make_config("E0", {**base, "env": env})
-        config = make_config("E0", {**base, "env": env, "seeds": 1, **scaled(preset, args.envs[0], preset.num_envs)})
+        overrides = {**base, "env": env, "seeds": 1, **scaled(preset, args.envs[0], preset.num_envs)}
+        if args.to90_epochs:
+            overrides["epochs"] = args.to90_epochs
+        config = make_config("E0", overrides)
         m = compiled.get(config)
         m.restart()
-        elapsed, success, reached = 0.0, [], None
+        row = {
+            "exp": "E0",
+            "env": env,
+            "num_envs": config.num_envs,
+            "updates_per_cycle": config.updates_per_cycle,
+            "steps_per_epoch": m.trainer.steps_per_epoch,
+            "compile_s": m.compile_s,
+            "reached_epoch": None,
+            "env_steps": None,
+            "wall_s_without_compile": None,
+            "wall_s_with_compile": None,
+            "eval_success_by_epoch": [],
+            "wall_s_by_epoch": [],
+            "metrics_by_epoch": [],
+        }
+        results.add("to90", row)
+        elapsed = 0.0
         for epoch in range(1, config.epochs + 1):
             dt, metrics = m.step()
             elapsed += dt
-            success.append(float(np.mean(metrics["eval/success"])))
-            if success[-1] >= 0.9:
-                reached = epoch
+            row["eval_success_by_epoch"].append(float(np.mean(metrics["eval/success"])))
+            row["wall_s_by_epoch"].append(elapsed)
+            row["metrics_by_epoch"].append({k: float(np.mean(v)) for k, v in metrics.items()})
+            results.write()  # a run cut short keeps its curve so far
+            print(f"to90 {env} epoch {epoch}: eval success {row['eval_success_by_epoch'][-1]:.3f}, {elapsed:.1f} s", flush=True)
+            if row["eval_success_by_epoch"][-1] >= 0.9:
+                row.update(
+                    reached_epoch=epoch,
+                    env_steps=epoch * m.trainer.steps_per_epoch,
+                    wall_s_without_compile=elapsed,
+                    wall_s_with_compile=elapsed + m.compile_s,
+                )
                 break
-        results.add(
-            "to90",
-            {
-                "exp": "E0",
-                "env": env,
-                "num_envs": config.num_envs,
-                "reached_epoch": reached,
-                "env_steps": reached * m.trainer.steps_per_epoch if reached else None,
-                "wall_s_without_compile": elapsed if reached else None,
-                "compile_s": m.compile_s,
-                "wall_s_with_compile": elapsed + m.compile_s if reached else None,
-                "eval_success_by_epoch": success,
-            },
-        )
+        results.write()
 
 
 def summary_table(data: dict[str, Any]) -> str:
@@ -271,6 +333,10 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=5, help="vmapped seeds compared with one (default 5)")
     p.add_argument("--repeats", type=int, default=None, help="timed epochs per variant (default 3; --small: 2)")
     p.add_argument("--to90-envs", default=None, help="tasks for to90 (default FetchReach,FetchPush; --small: PointReach)")
+    p.add_argument(
+        "--compile-workers", type=int, default=1, help="sps, seeds: variants compiled at once, in threads (default 1)"
+    )
+    p.add_argument("--to90-epochs", type=int, default=None, help="most epochs for to90 (default: the preset's)")
     p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
     args = p.parse_args()
     small = args.small
