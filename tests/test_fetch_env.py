@@ -244,11 +244,11 @@ def test_random_actions_stay_physical(task):
     assert np.isfinite(obs).all() and np.isfinite(qpos).all()
     assert run["diverged"].sum() == 0
     fingers = qpos[..., env.fm.finger_qpos_adr]
-    # the finger limits are soft: the original's own recorded runs press up to ~2 mm past them
-    arrays, _ = reference()
-    sl = slice(9, 11) if env.config.has_object else slice(3, 5)
-    ref = np.concatenate([arrays[k][..., sl].ravel() for k in arrays if k.startswith(fidelity.PREFIX[task] + "/") and k.endswith("/obs")])
-    assert fingers.min() > min(ref.min(), 0.0) - 1e-3 and fingers.max() < max(ref.max(), 0.05) + 1e-3
+    # the finger limits [0, 50 mm] are soft: under random actions the original's own fingers
+    # pass them by ~2 mm (PickAndPlace: -2.1 to 56.5 mm over 256 episodes; blocked grippers stay at their reset value,
+    # up to 1.6 mm)
+    low, high = _ref(task, "random/finger_range")
+    assert low - 1e-3 < fingers.min() and fingers.max() < high + 1e-3, (fingers.min(), fingers.max(), low, high)
     if env.config.has_object:
         obj = obs[..., 3:6]
         table = env.fm.mj_model.geom("table0")

@@ -102,6 +102,7 @@ def test_task_arrays_have_expected_shapes(ref, meta, task):
         "obs_layout/finger_qpos": (6, 2),
         "obs_layout/finger_qvel": (6, 2),
         "obs_layout/grip_velp": (6, 3),
+        "random/finger_range": (2,),
     }
     if task in OBJECT_TASKS:
         expected.update(
@@ -112,6 +113,7 @@ def test_task_arrays_have_expected_shapes(ref, meta, task):
                 "obs_layout/object_euler": (6, 3),
                 "obs_layout/object_velp": (6, 3),
                 "obs_layout/object_velr": (6, 3),
+                "random/object_z_min": (),
             }
         )
     for seq in SEQUENCES[task]:
@@ -219,6 +221,15 @@ def test_blocked_fingers_are_pinned_after_every_step(ref, task):
     for seq in SEQUENCES[task]:
         fingers = ref[f"{task}/{seq}/finger_qpos"]
         assert np.all(fingers[1:] == 0.0), seq
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_random_action_finger_range(ref, task):
+    low, high = ref[f"{task}/random/finger_range"]
+    if task in BLOCKED_TASKS:  # pinned at 0 after every step; the reset state keeps the setup's last few um
+        assert -1e-5 < low <= 0.0 <= high < 2e-3
+    else:  # the fingers open fully and close, passing their soft limits [0, 0.05] by a few mm at most
+        assert -0.005 < low < 0.0 and 0.05 < high < 0.06
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -44,6 +44,10 @@ N_RESETS = 2000
 START_SEED = 0  # seed of the reset that every overwritten start state begins from
 LAYOUT_SEED = 0
 RANDOM_ACTION_SEED = 7  # chosen so the random path stays in free space below z = 0.75
+# Random-action episodes (uniform actions in [-1, 1]^4 from normal resets): the range the
+# original's own fingers and object reach, the reference for the MJX stability test.
+N_RANDOM_EPISODES = 256
+RANDOM_EPISODES_SEED = 11
 FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
 GRIP_SITE = "robot0:grip"
 OBJECT_SITE = "object0"
@@ -248,6 +252,24 @@ def reset_distribution(env, probe):
     out = {"goals": np.array(goals)}
     if probe.has_object:
         out["objects"] = np.array(objects)
+    return out
+
+
+def random_extremes(env, probe):
+    """Finger qpos range (reset states included) and lowest object site z over ``N_RANDOM_EPISODES`` random-action episodes."""
+    rng = np.random.default_rng(RANDOM_EPISODES_SEED)
+    fingers, object_z = [], []
+    for i in range(N_RANDOM_EPISODES):
+        env.reset(seed=RANDOM_EPISODES_SEED + i)
+        fingers.append(probe.finger_qpos())
+        for _ in range(N_STEPS):
+            env.step(rng.uniform(-1.0, 1.0, 4))
+            fingers.append(probe.finger_qpos())
+            if probe.has_object:
+                object_z.append(probe.object()[2])
+    out = {"finger_range": np.array([np.min(fingers), np.max(fingers)])}
+    if probe.has_object:
+        out["object_z_min"] = np.array(np.min(object_z))
     return out
 
 
@@ -456,6 +478,10 @@ RESET_MEANINGS = {
     "objects": "object xy from obs[3:5] after env.reset(seed=i), i = 0..1999",
     "goals": "desired_goal after env.reset(seed=i), i = 0..1999",
 }
+RANDOM_MEANINGS = {
+    "finger_range": f"[min, max] of both finger joints' qpos, after the reset and each step, over {N_RANDOM_EPISODES} episodes of {N_STEPS} uniform random actions, env.reset(seed={RANDOM_EPISODES_SEED} + i), actions from numpy.random.default_rng({RANDOM_EPISODES_SEED})",
+    "object_z_min": "lowest object0 site z over the same episodes",
+}
 LAYOUT_MEANINGS = {
     "obs": "observation vector after the layout reset and after each of the 5 layout steps",
     "achieved_goal": "achieved_goal at the same times",
@@ -505,6 +531,8 @@ def describe(key):
         return RESET_MEANINGS[parts[2]]
     if parts[1] == "obs_layout":
         return LAYOUT_MEANINGS[parts[2]]
+    if parts[1] == "random":
+        return RANDOM_MEANINGS[parts[2]]
     return f"sequence {parts[1]}: {SEQUENCE_MEANINGS[parts[2]]}"
 
 
@@ -518,6 +546,7 @@ def generate():
         arrays.update({f"{task}/{k}": v for k, v in facts.items()})
         arrays.update({f"{task}/resets/{k}": v for k, v in reset_distribution(env, probe).items()})
         arrays.update({f"{task}/obs_layout/{k}": v for k, v in obs_layout(env, probe).items()})
+        arrays.update({f"{task}/random/{k}": v for k, v in random_extremes(env, probe).items()})
         free, free_stats = free_sequences(task, env, probe)
         sequences = {name: {"definition": SEQUENCE_DEFINITIONS[name], **free_stats[name]} for name in free}
         seqs = dict(free)
@@ -570,6 +599,7 @@ def generate():
             "start_reset": START_SEED,
             "obs_layout_reset": LAYOUT_SEED,
             "random_actions": RANDOM_ACTION_SEED,
+            "random_episodes": f"env.reset(seed={RANDOM_EPISODES_SEED} + i), i < {N_RANDOM_EPISODES}; actions numpy.random.default_rng({RANDOM_EPISODES_SEED}).uniform(-1, 1, 4)",
         },
         "n_steps": N_STEPS,
         "n_resets": N_RESETS,
