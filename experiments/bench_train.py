@@ -197,17 +197,19 @@ class Results:
         self.path.write_text(json.dumps(self.data, indent=2) + "\n")
 
 
-def sps_config(exp: str, num_envs: int, base: dict[str, Any]) -> cfg.Config:
-    """``exp`` with one seed at ``num_envs`` envs, its data-to-update ratio kept."""
+def sps_config(exp: str, num_envs: int, base: dict[str, Any], cycles: int | None = None) -> cfg.Config:
+    """``exp`` with one seed at ``num_envs`` envs, its data-to-update ratio kept (``cycles``: per epoch)."""
     preset = make_config(exp, base)
-    return make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs)})
+    extra = {"cycles_per_epoch": cycles} if cycles else {}
+    return make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs), **extra})
 
 
 def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
-    compiled.prefetch([sps_config(exp, n, base) for n in args.envs for exp in EXPERIMENTS], args.compile_workers)
+    configs = [sps_config(exp, n, base, args.sps_cycles) for n in args.envs for exp in args.exps]
+    compiled.prefetch(configs, args.compile_workers)
     for num_envs in args.envs:
-        for exp in EXPERIMENTS:
-            config = sps_config(exp, num_envs, base)
+        for exp in args.exps:
+            config = sps_config(exp, num_envs, base, args.sps_cycles)
             m = compiled.get(config)
             m.restart()
             median, times = m.median_epoch(args.repeats)
@@ -219,6 +221,7 @@ def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) 
                     "num_envs": num_envs,
                     "updates_per_cycle": config.updates_per_cycle,
                     "batch_size": config.batch_size,
+                    "cycles_per_epoch": config.cycles_per_epoch,
                     "steps_per_epoch": m.trainer.steps_per_epoch,
                     "compile_s": m.compile_s,
                     "compiled_with": m.compiled_with,
@@ -234,8 +237,9 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
     preset = make_config("E0", base)
     num_envs = args.envs[0]
     medians = {}
+    extra = {"cycles_per_epoch": args.sps_cycles} if args.sps_cycles else {}
     configs = {
-        seeds: make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs)})
+        seeds: make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs), **extra})
         for seeds in (1, args.seeds)
     }
     compiled.prefetch(list(configs.values()), args.compile_workers)
@@ -265,6 +269,8 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
         overrides = {**base, "env": env, "seeds": 1, **scaled(preset, args.envs[0], preset.num_envs)}
         if args.to90_epochs:
             overrides["epochs"] = args.to90_epochs
+        if args.to90_cycles:
+            overrides["cycles_per_epoch"] = args.to90_cycles
         config = make_config("E0", overrides)
         m = compiled.get(config)
         m.restart()
@@ -328,7 +334,7 @@ def main() -> None:
     p.add_argument("--small", action="store_true", help="CPU-sized check (PointReach, tiny networks)")
     p.add_argument("--out", default="experiments/results", help="folder for bench_train[<tag>].json")
     p.add_argument("--tag", default="", help="suffix of the JSON file name")
-    p.add_argument("--parts", default="sps,seeds,to90", help="comma-separated subset of sps,seeds,to90")
+    p.add_argument("--parts", default="sps,seeds,to90", help="comma-separated subset of sps,seeds,to90, run in that order")
     p.add_argument("--envs", default=None, help="env counts for sps (default 256,1024,4096; --small: 4)")
     p.add_argument("--seeds", type=int, default=5, help="vmapped seeds compared with one (default 5)")
     p.add_argument("--repeats", type=int, default=None, help="timed epochs per variant (default 3; --small: 2)")
@@ -336,10 +342,14 @@ def main() -> None:
     p.add_argument(
         "--compile-workers", type=int, default=1, help="sps, seeds: variants compiled at once, in threads (default 1)"
     )
+    p.add_argument("--exps", default=",".join(EXPERIMENTS), help="sps: experiments to time (default E0,E1,E2,E3)")
+    p.add_argument("--sps-cycles", type=int, default=None, help="sps, seeds: cycles per epoch (default: the preset's)")
+    p.add_argument("--to90-cycles", type=int, default=None, help="to90: cycles per epoch (default: the preset's)")
     p.add_argument("--to90-epochs", type=int, default=None, help="most epochs for to90 (default: the preset's)")
     p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
     args = p.parse_args()
     small = args.small
+    args.exps = args.exps.split(",")
     args.envs = [int(x) for x in (args.envs or ("4" if small else "256,1024,4096")).split(",")]
     args.repeats = args.repeats or (2 if small else 3)
     args.to90_envs = (args.to90_envs or ("PointReach" if small else "FetchReach,FetchPush")).split(",")
@@ -362,12 +372,12 @@ def main() -> None:
         "args": {k: v for k, v in vars(args).items()},
     }
     results = Results(out / f"bench_train{args.tag}.json", header)
-    if "sps" in parts:
-        bench_sps(args, results, base, compiled)
-    if "seeds" in parts:
-        bench_seeds(args, results, base, compiled)
-    if "to90" in parts:
-        bench_to90(args, results, base, compiled)
+    runners = {"sps": bench_sps, "seeds": bench_seeds, "to90": bench_to90}
+    unknown = sorted(set(parts) - set(runners))
+    if unknown:
+        p.error(f"--parts: unknown {unknown}; choose from {sorted(runners)}")
+    for part in parts:  # in the order given
+        runners[part](args, results, base, compiled)
     data = results.data
     sps = {(r["exp"], r["num_envs"]): r["sps"] for r in data["sps"]}
     data["ratios"] = {
