@@ -14,7 +14,7 @@ install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[test]"
 
 test: install
-	$(BIN)/python -m pytest -q -m "not mjx_replay"
+	$(BIN)/python -m pytest -q
 
 test-fidelity: install
 	$(BIN)/python -m pytest -q -m mjx_replay tests/test_fetch_env.py
@@ -58,14 +58,15 @@ ablation-report: install
 # What the GPU image (Python 3.12, jax and flax preinstalled, no network) lacks, packed for the device's
 # carry: .gpu/site.tgz (this project's physics packages) and .gpu/ref.tgz (the original, for bench_envs).
 # experiments/gpu_benchmarks.sh unpacks both. The MuJoCo viewer (experimental/), MJX's test data and the
-# asset trees of non-Fetch robots are left out to fit the carry limit.
+# asset trees of non-Fetch robots are left out to fit the carry limit (gymnasium_robotics imports pettingzoo
+# for its multi-agent envs at import time, so it travels too).
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
 	rm -rf .gpu && mkdir -p .gpu/site .gpu/ref
 	$(GPU_PIP) --target .gpu/site mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 jaxopt==0.8.5 trimesh==5.2.5 \
 		tensorboardX==2.6.5 glfw==2.11.1 pyopengl==4.0.0 ml_collections==1.1.0
-	$(GPU_PIP) --target .gpu/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6
+	$(GPU_PIP) --target .gpu/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6 pettingzoo==1.28.0
 	rm -rf .gpu/site/mujoco/experimental .gpu/site/mujoco/mjx/test_data .gpu/ref/mujoco/experimental
 	cd .gpu/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
 	tar czf .gpu/site.tgz -C .gpu/site . && tar czf .gpu/ref.tgz -C .gpu/ref . && rm -rf .gpu/site .gpu/ref

@@ -310,6 +310,34 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
         results.write()
 
 
+def plot_to90(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Eval success of the ``to90`` rows against env steps and against wall seconds (compile excluded)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=120, sharey=True)
+    for i, r in enumerate(rows):
+        success = r["eval_success_by_epoch"]
+        steps = [r["steps_per_epoch"] * (e + 1) for e in range(len(success))]
+        label = f"E0 {r['env']}, {r['num_envs']} envs, {r['updates_per_cycle']} updates/cycle (compile {r['compile_s']:.0f} s)"
+        axes[0].plot(steps, success, "o-", color=f"C{i}", label=label)
+        axes[1].plot(r["wall_s_by_epoch"], success, "o-", color=f"C{i}", label=label)
+    for ax, xlabel in zip(axes, ("env steps", "wall seconds, compile excluded")):
+        ax.axhline(0.9, color="gray", linestyle=":", linewidth=0.8)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    axes[0].set_ylabel("eval success rate (380 episodes, one seed)")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[1].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def summary_table(data: dict[str, Any]) -> str:
     lines = [f"device: {data['device_kind']}  jax {data['jax_version']}"]
     if data["sps"]:
@@ -347,7 +375,15 @@ def main() -> None:
     p.add_argument("--to90-cycles", type=int, default=None, help="to90: cycles per epoch (default: the preset's)")
     p.add_argument("--to90-epochs", type=int, default=None, help="most epochs for to90 (default: the preset's)")
     p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
+    p.add_argument(
+        "--replot", nargs="+", type=Path, default=None, metavar="JSON",
+        help="only draw OUT/to90.png from the to90 rows of these bench_train JSON files",
+    )
     args = p.parse_args()
+    if args.replot:
+        rows = [r for f in args.replot for r in json.loads(f.read_text())["to90"]]
+        print(f"written {plot_to90(rows, Path(args.out) / 'to90.png')}")
+        return
     small = args.small
     args.exps = args.exps.split(",")
     args.envs = [int(x) for x in (args.envs or ("4" if small else "256,1024,4096")).split(",")]
@@ -384,6 +420,8 @@ def main() -> None:
         f"e3_over_e0_sps@{n}": sps[("E3", n)] / sps[("E0", n)] for n in args.envs if ("E3", n) in sps and ("E0", n) in sps
     }
     results.write()
+    if data["to90"]:
+        plot_to90(data["to90"], out / f"to90{args.tag}.png")
     print(summary_table(data))
     for key, value in data["ratios"].items():
         print(f"{key}: {value:.2f}")

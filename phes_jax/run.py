@@ -49,6 +49,8 @@ CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
 # the quantities a divergence is reported by, when several are non-finite at once
 CHECK_FIRST = (train.NONFINITE, "train/critic_loss", "train/actor_loss")
+# OpenAI baselines HER: 40 updates x 19 workers x 256 sampled per cycle of 19 x 2 x 50 new transitions
+BASELINES_REPLAY_RATIO = 40 * 19 * 256 / (19 * 2 * 50)
 DEFAULT_CACHE = Path.home() / ".cache" / "phes_jax" / "xla"
 # flag -> config key; each flag is the same as --set KEY=VALUE
 FLAGS = {
@@ -586,6 +588,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(f"{PROG}: config ({config.num_runs} runs: {config.num_points} points x {config.seeds} seeds):")
     print(cfg.describe(config))
+    new = config.num_envs * plan.trainer.env.episode_length
+    print(
+        f"{PROG}: {config.updates_per_cycle} updates x batch {config.batch_size} per cycle of {new} new transitions: "
+        f"{config.updates_per_cycle * config.batch_size / new:.1f} sampled per new one "
+        f"(baselines HER: {BASELINES_REPLAY_RATIO}; --updates scales it with --num-envs)"
+    )
     print(
         f"{PROG}: train state {_gib(plan.memory['total'])} (replay buffers {_gib(plan.memory['buffer'])}; "
         f"{_gib(plan.memory['per_device'])} on each device); "
