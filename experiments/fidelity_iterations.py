@@ -8,6 +8,7 @@ minutes where ``experiments.fidelity`` (vmapped, with random episodes) needs a G
 at the original's 100 iterations. Appends one JSON line per (task, setting).
 
     python -m experiments.fidelity_iterations FetchPush 10/10 100/50 --out experiments/results/fidelity_iterations_cpu.jsonl
+    python -m experiments.fidelity_iterations FetchPush 10/10 --set n_substeps=10 --set timestep=0.004 --out ...
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ import envs
 from envs.fetch import fidelity
 
 
-def replay(task: str, iterations: int, ls_iterations: int) -> dict:
-    """Deviations (mm) of every recorded run of ``task`` under the solver setting."""
+def replay(task: str, iterations: int, ls_iterations: int, overrides: dict | None = None) -> dict:
+    """Deviations (mm) of every recorded run of ``task`` under the solver setting and env ``overrides``."""
     arrays, meta = fidelity.load_reference()
     p = fidelity.PREFIX[task]
-    env = envs.make(task, iterations=iterations, ls_iterations=ls_iterations)
+    env = envs.make(task, iterations=iterations, ls_iterations=ls_iterations, **(overrides or {}))
     step = jax.jit(env.step)
     start = jax.jit(lambda q, v, g: fidelity.state_at(env, q, v, g))
     fingers = slice(9, 11) if env.config.has_object else slice(3, 5)
@@ -59,7 +60,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("task", choices=sorted(fidelity.PREFIX))
     p.add_argument("settings", nargs="+", help="ITERATIONS/LS_ITERATIONS, e.g. 10/10")
     p.add_argument("--out", type=Path, required=True, help="JSON-lines file to append to")
+    p.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+        help="env override for every setting, e.g. n_substeps=10 (values read as JSON)",
+    )
     args = p.parse_args(argv)
+    overrides = {}
+    for item in args.sets:
+        key, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--set {item!r}: expected KEY=VALUE")
+        overrides[key] = json.loads(value)
     for setting in args.settings:
         it, ls = (int(x) for x in setting.split("/"))
         t0 = time.perf_counter()
@@ -67,9 +78,10 @@ def main(argv: list[str] | None = None) -> None:
             "task": args.task,
             "iterations": it,
             "ls_iterations": ls,
+            "overrides": overrides,
             "device": platform.processor() or platform.machine(),
             "jax": jax.__version__,
-            "sequences_mm": replay(args.task, it, ls),
+            "sequences_mm": replay(args.task, it, ls, overrides),
         }
         row["seconds"] = time.perf_counter() - t0
         with args.out.open("a") as f:
