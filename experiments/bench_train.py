@@ -35,7 +35,6 @@ after every measurement, so a run cut short keeps what it measured;
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
 import platform
 import time
@@ -82,40 +81,26 @@ def make_config(exp: str, overrides: dict[str, Any]) -> cfg.Config:
 
 
 class Measured:
-    """A trainer lowered and compiled ahead of time, with its compile time.
+    """A trainer compiled ahead of time, with its compile time.
 
     Args:
       config: the run's config.
       compiler_options: XLA options for both compiles (``--small`` only).
       devices: the devices to split the run over (``train.make_mesh``); default: the first device.
-      compile: compile now; with False, ``compile()`` does it later (possibly in another
-        thread: lowering, which traces Python, is done here in the caller's thread).
     """
 
     def __init__(
-        self,
-        config: cfg.Config,
-        compiler_options: dict[str, Any],
-        devices: Sequence[jax.Device] | None = None,
-        compile: bool = True,
+        self, config: cfg.Config, compiler_options: dict[str, Any], devices: Sequence[jax.Device] | None = None
     ):
-        self.config, self.options = config, compiler_options
+        self.config = config
         self.trainer = train.make_train(config, None if devices is None else train.make_mesh(config, devices))
         init, epoch = train.batched(self.trainer)
         self.inputs = train.run_inputs(self.trainer)
-        self.lowered = (init.lower(*self.inputs), epoch.lower(train.abstract_state(self.trainer)))
-        self.compiled_with = 1
-        if compile:
-            self.compile()
-
-    def compile(self) -> "Measured":
-        """Compiles both programs (``compile_s``: wall time of this) and draws a fresh state."""
         t = time.perf_counter()
-        self.init, self.epoch = (lowered.compile(compiler_options=self.options) for lowered in self.lowered)
-        self.compile_s = time.perf_counter() - t
-        self.lowered = None
+        self.init = init.lower(*self.inputs).compile(compiler_options=compiler_options)
         self.restart()
-        return self
+        self.epoch = epoch.lower(self.state).compile(compiler_options=compiler_options)
+        self.compile_s = time.perf_counter() - t
 
     def restart(self) -> None:
         """A fresh train state (epoch 0), without compiling again."""
@@ -146,27 +131,6 @@ class Compiled:
         if key not in self.cache:
             self.cache[key] = Measured(config, self.options)
         return self.cache[key]
-
-    def prefetch(self, configs: Sequence[cfg.Config], workers: int) -> None:
-        """Compiles the configs not yet cached, ``workers`` at a time in threads.
-
-        XLA compiles each program on one thread for most of its time, so
-        concurrent compiles cut the wall clock of many variants; each one's
-        ``compile_s`` is then its own wall time under that contention
-        (``compiled_with``: how many were compiled together).
-        """
-        pending = {}
-        for config in configs:
-            key = cfg.dumps(config)
-            if key not in self.cache and key not in pending:
-                pending[key] = Measured(config, self.options, compile=False)
-        if not pending:
-            return
-        with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
-            list(pool.map(Measured.compile, pending.values()))
-        for key, m in pending.items():
-            m.compiled_with = min(len(pending), max(1, workers))
-            self.cache[key] = m
 
 
 def scaled(base: cfg.Config, num_envs: int, preset_envs: int) -> dict[str, Any]:
@@ -205,8 +169,6 @@ def sps_config(exp: str, num_envs: int, base: dict[str, Any], cycles: int | None
 
 
 def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
-    configs = [sps_config(exp, n, base, args.sps_cycles) for n in args.envs for exp in args.exps]
-    compiled.prefetch(configs, args.compile_workers)
     for num_envs in args.envs:
         for exp in args.exps:
             config = sps_config(exp, num_envs, base, args.sps_cycles)
@@ -224,7 +186,6 @@ def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) 
                     "cycles_per_epoch": config.cycles_per_epoch,
                     "steps_per_epoch": m.trainer.steps_per_epoch,
                     "compile_s": m.compile_s,
-                    "compiled_with": m.compiled_with,
                     "epoch_s_median": median,
                     "epoch_s": times,
                     "sps": m.trainer.steps_per_epoch / median,
@@ -242,7 +203,6 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
         seeds: make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs), **extra})
         for seeds in (1, args.seeds)
     }
-    compiled.prefetch(list(configs.values()), args.compile_workers)
     for seeds, config in configs.items():
         m = compiled.get(config)
         m.restart()
@@ -367,9 +327,6 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=5, help="vmapped seeds compared with one (default 5)")
     p.add_argument("--repeats", type=int, default=None, help="timed epochs per variant (default 3; --small: 2)")
     p.add_argument("--to90-envs", default=None, help="tasks for to90 (default FetchReach,FetchPush; --small: PointReach)")
-    p.add_argument(
-        "--compile-workers", type=int, default=1, help="sps, seeds: variants compiled at once, in threads (default 1)"
-    )
     p.add_argument("--exps", default=",".join(EXPERIMENTS), help="sps: experiments to time (default E0,E1,E2,E3)")
     p.add_argument("--sps-cycles", type=int, default=None, help="sps, seeds: cycles per epoch (default: the preset's)")
     p.add_argument("--to90-cycles", type=int, default=None, help="to90: cycles per epoch (default: the preset's)")
