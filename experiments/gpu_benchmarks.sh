@@ -15,6 +15,7 @@
 #   envsizes  bench_envs: FetchPush at 256 1024 16384           (ENVSIZES_S, 250)
 #   fidelity  experiments.fidelity under FIDELITY_SET overrides (FIDELITY_S, 300)
 #   train     bench_train (TRAIN_PARTS, TRAIN_ENVS, TRAIN_ARGS)  (TRAIN_S, 540)
+#   compile   experiments.compile_split: the evaluation rollout's share of the compile (COMPILE_S, 200)
 #   curve     one E0 FetchPush run of CURVE_EPOCHS epochs, 5 seeds: its curves,
 #             metrics and summary                               (CURVE_S, 300)
 # Packages the GPU image lacks travel in .gpu/ (make gpu-bundle; carry .gpu):
@@ -48,6 +49,7 @@ for part in "$@"; do
     fidelity) timeout "${FIDELITY_S:-300}" python3 -m experiments.fidelity --out "$out/fidelity" --set ${FIDELITY_SET:-} ;;
     train) timeout "${TRAIN_S:-540}" python3 -m experiments.bench_train --out "$out" --parts "${TRAIN_PARTS:-sps,seeds,to90}" \
       --envs "${TRAIN_ENVS:-256,1024,4096}" ${TRAIN_ARGS:-} ;;
+    compile) timeout "${COMPILE_S:-200}" python3 -m experiments.compile_split --out "$out" ;;
     curve) timeout "${CURVE_S:-300}" python3 -m phes_jax.run --exp E0 --env FetchPush --epochs "${CURVE_EPOCHS:-10}" \
       --out /tmp/curve ${CURVE_ARGS:-} && mkdir -p "$out/curve" \
       && cp /tmp/curve/*.png /tmp/curve/*.json /tmp/curve/*.csv /tmp/curve/*.jsonl "$out/curve/" 2>/dev/null ;;
