@@ -168,6 +168,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for bench_envs.json")
     p.add_argument("--original-python", help="python of the side env with gymnasium-robotics 1.4.2")
     p.add_argument("--original-seconds", type=float, default=10.0)
+    p.add_argument(
+        "--original-tasks", nargs="+", choices=TASKS, help="tasks of the original to time (default: those timed in MJX)"
+    )
     p.add_argument("--tasks", nargs="+", choices=TASKS, help="tasks to time (default: all; --small: Reach, Push)")
     p.add_argument("--batches", nargs="+", type=int, help="batch sizes (default 256 1024 4096 16384; --small: 4)")
     p.add_argument("--steps", type=int, default=20, help="env steps per timed call")
@@ -199,6 +202,10 @@ def main(argv: list[str] | None = None) -> None:
         "tasks": {},
         "presets": {},
     }
+    if args.original_python:  # first: a time limit that cuts the MJX timings short still keeps it
+        original_tasks = list(args.original_tasks or tasks)
+        result["original"] = original_speed(args.original_python, 2.0 if small else args.original_seconds, original_tasks)
+        path.write_text(json.dumps(result, indent=2))
     for task in tasks:
         env = envs.make(task)
         result["tasks"][task] = []
@@ -223,8 +230,7 @@ def main(argv: list[str] | None = None) -> None:
         path.write_text(json.dumps(result, indent=2))
         print("profile", name, {k: f"{v:.2f} ms" for k, v in result["profile"][name]["ms"].items()}, flush=True)
     if args.original_python:
-        orig = original_speed(args.original_python, 2.0 if small else args.original_seconds, list(tasks))
-        result["original"] = orig
+        orig = result["original"]
         for task in [t for t in tasks if t in orig]:
             best = max(r["steps_per_s"] for r in result["tasks"][task])
             o = orig.get(task, {})
@@ -245,6 +251,9 @@ def main(argv: list[str] | None = None) -> None:
         tag = "" if fid is None else ("  fidelity ok" if fid["passes"] else "  FAILS fidelity") + f" {fid['worst']}"
         print(f"preset {name:<22}{entry['speed']['steps_per_s']:>12.0f}{tag}")
     if "original" in result:
+        for name, o in result["original"].items():
+            if isinstance(o, dict) and "single_core_sps" in o:
+                print(f"{name:<20} original: 1 core {o['single_core_sps']:.0f} sps, all cores {o.get('vector_sps') or float('nan'):.0f} sps")
         for task in [t for t in tasks if t in result["original"]]:
             r = result["tasks"][task + "_ratio"]
             print(f"{task:<20} original 1 core x{r['vs_original_single_core'] or float('nan'):.0f}, all cores x{r['vs_original_all_cores'] or float('nan'):.0f}")

@@ -33,7 +33,7 @@ original=()
 if [ -f .gpu/ref.tgz ]; then
   mkdir -p /tmp/ref/py && tar xzf .gpu/ref.tgz -C /tmp/ref/py || exit 1
   printf '#!/bin/sh\nPYTHONPATH=/tmp/ref/py:/tmp/site exec python3 "$@"\n' >/tmp/ref/python && chmod +x /tmp/ref/python
-  original=(--original-python /tmp/ref/python --original-seconds 3)
+  original=(--original-python /tmp/ref/python --original-seconds 3 --original-tasks FetchReach FetchPush FetchSlide FetchPickAndPlace)
 fi
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 quiet() { grep -v "import warp\|mujoco_warp"; }
