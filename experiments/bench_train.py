@@ -26,7 +26,10 @@ in <= 2x the time of one; E3 SPS >= 0.5x E0 SPS.
 
 The JSON (``OUT/bench_train.json``; ``--tag`` adds a suffix) is rewritten
 after every measurement, so a run cut short keeps what it measured;
-``--parts`` splits a run over several calls.
+``--parts`` splits a run over several calls. ``--compile-cache DIR`` turns on
+the persistent compilation cache that ``phes_jax.run`` uses (off by default:
+the compile times are then those of a first run); a second process with the
+same config and cache measures the compile of a rerun or a resume.
 
     python -m experiments.bench_train --out experiments/results                  # GPU
     python -m experiments.bench_train --small --out /tmp                         # CPU check
@@ -45,7 +48,7 @@ import jax
 import numpy as np
 
 from phes_jax import config as cfg
-from phes_jax import train
+from phes_jax import run, train
 
 EXPERIMENTS = ("E0", "E1", "E2", "E3")
 TARGETS = {"to90_fetchpush_s": 120.0, "seeds5_over_seeds1": 2.0, "e3_over_e0_sps": 0.5}
@@ -332,6 +335,7 @@ def main() -> None:
     p.add_argument("--to90-cycles", type=int, default=None, help="to90: cycles per epoch (default: the preset's)")
     p.add_argument("--to90-epochs", type=int, default=None, help="most epochs for to90 (default: the preset's)")
     p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
+    run.add_compile_cache(p, default="off")
     p.add_argument(
         "--replot", nargs="+", type=Path, default=None, metavar="JSON",
         help="only draw OUT/to90.png from the to90 rows of these bench_train JSON files",
@@ -341,6 +345,7 @@ def main() -> None:
         rows = [r for f in args.replot for r in json.loads(f.read_text())["to90"]]
         print(f"written {plot_to90(rows, Path(args.out) / 'to90.png')}")
         return
+    run.use_compile_cache(args.compile_cache)
     small = args.small
     args.exps = args.exps.split(",")
     args.envs = [int(x) for x in (args.envs or ("4" if small else "256,1024,4096")).split(",")]

@@ -80,14 +80,14 @@ class Parser(argparse.ArgumentParser):
         raise cfg.ConfigError(message)
 
 
-def add_compile_cache(parser: argparse.ArgumentParser) -> None:
-    """Adds ``--compile-cache DIR`` (read back by ``use_compile_cache``)."""
+def add_compile_cache(parser: argparse.ArgumentParser, default: str = str(DEFAULT_CACHE)) -> None:
+    """Adds ``--compile-cache DIR`` (read back by ``use_compile_cache``), on in ``default`` ('off': off)."""
     parser.add_argument(
         "--compile-cache",
-        default=str(DEFAULT_CACHE),
+        default=default,
         metavar="DIR",
         help="persistent XLA compilation cache, so that a rerun of the same config skips compiling; "
-        f"'off' disables it (default: {DEFAULT_CACHE})",
+        f"'off' disables it (default: {default})",
     )
 
 
