@@ -21,9 +21,19 @@
 # Packages the GPU image lacks travel in .gpu/ (make gpu-bundle; carry .gpu):
 # site.tgz (mujoco, mujoco-mjx, brax, ... for Python 3.12) and ref.tgz
 # (mujoco 3.11 + gymnasium-robotics 1.4.2, the original, run as /tmp/ref/python).
+# PACK_TO=DIR (the device's $OUT): OUT_DIR.tgz is also copied there every 15 s
+# and at the end, so a call cut short by a time limit still returns what it measured.
 set -u
 out=$1; shift
 mkdir -p "$out"
+pack() {
+  tar czf "$out.tgz.part" -C "$out" . && mv "$out.tgz.part" "$out.tgz" && { [ -z "${PACK_TO:-}" ] || cp "$out.tgz" "$PACK_TO/"; }
+}
+packer=
+if [ -n "${PACK_TO:-}" ]; then
+  (while sleep 15; do pack; done) &
+  packer=$!
+fi
 export PYTHONUNBUFFERED=1
 if [ -f .gpu/site.tgz ]; then
   mkdir -p /tmp/site && tar xzf .gpu/site.tgz -C /tmp/site || exit 1
@@ -56,5 +66,6 @@ for part in "$@"; do
     *) echo "unknown part $part" ;;
   esac 2>&1 | quiet
 done
-tar czf "$out.tgz" -C "$out" .
+[ -z "$packer" ] || kill "$packer"
+pack
 ls -laR "$out"
