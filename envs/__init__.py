@@ -5,6 +5,6 @@
 """
 
 from envs import fetch, point  # noqa: F401  (register the tasks)
-from envs.base import OBS_KEYS, ConfigError, GoalEnv, State, Token, make, register
+from envs.base import OBS_KEYS, ConfigError, GoalEnv, State, Token, make, register, resolve
 
-__all__ = ["OBS_KEYS", "ConfigError", "GoalEnv", "State", "Token", "make", "register"]
+__all__ = ["OBS_KEYS", "ConfigError", "GoalEnv", "State", "Token", "make", "register", "resolve"]

@@ -212,13 +212,56 @@ class GoalEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
+    @property
+    def physics(self) -> str:
+        """The physics that steps this env, for logs and results (e.g. ``"mjx-warp"``)."""
+        return "jax"
+
+    @property
+    def shards_over_devices(self) -> bool:
+        """Whether one batch of these envs can be split over several devices."""
+        return True
+
+    def sized_for(self, worlds: int) -> "GoalEnv":
+        """This env, able to step ``worlds`` envs in one call (every vmapped axis multiplied).
+
+        Envs whose physics keeps buffers shared by the worlds of a call (MJX-Warp's
+        contact pool) return a copy sized for ``worlds``; the others return themselves.
+        """
+        return self
+
 
 REGISTRY: dict[str, Callable[..., GoalEnv]] = {}
+RESOLVERS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {}
 
 
-def register(name: str, factory: Callable[..., GoalEnv]) -> None:
-    """Adds ``factory(**overrides) -> GoalEnv`` to the registry under ``name``."""
+def register(
+    name: str,
+    factory: Callable[..., GoalEnv],
+    resolve: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+) -> None:
+    """Adds ``factory(**overrides) -> GoalEnv`` to the registry under ``name``.
+
+    ``resolve(overrides) -> overrides`` fills in the choices the env would make
+    for itself on this machine (see :func:`resolve`).
+    """
     REGISTRY[name] = factory
+    if resolve is not None:
+        RESOLVERS[name] = resolve
+
+
+def resolve(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` with the machine-dependent choices of env ``name`` made explicit.
+
+    For the Fetch tasks that is the physics implementation (``impl``: ``"auto"``
+    becomes ``"jax"`` or ``"warp"``), so that a run's saved config says which ran.
+
+    Raises:
+      ConfigError: unknown name, or an invalid choice.
+    """
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown environment {name!r}; available: {sorted(REGISTRY)}")
+    return RESOLVERS[name](dict(overrides)) if name in RESOLVERS else dict(overrides)
 
 
 def make(name: str, **overrides: Any) -> GoalEnv:
@@ -246,5 +289,6 @@ __all__ = [
     "region_xy",
     "register",
     "replace_config",
+    "resolve",
     "require",
 ]

@@ -1,14 +1,19 @@
 """Env-step throughput of the MJX Fetch tasks, physics presets, and the original on the CPU.
 
-One process: for each task and batch size, compile time and env steps/s of
-``jax.vmap(env.step)`` scanned over random actions (an env step = one 0.04 s
-control step); for FetchPush, the physics presets side by side, each with its
+For each task and batch size: compile time, env steps/s of ``jax.vmap(env.step)``
+scanned over random actions (an env step = one 0.04 s control step) and device
+memory; for FetchPush, the physics presets side by side, each with its
 fidelity numbers (``envs.fetch.fidelity``) so a faster preset is only
 recommended with the deviations it costs; and the original gymnasium-robotics
 env's steps/s on this machine's CPU cores (one core, all cores), run by
 ``experiments/reference/bench_original.py`` in the side environment.
 
-    python -m experiments.bench_envs --out experiments/results \
+``--impls warp jax`` times each physics implementation in a process of its own
+(one after the other, on the same device) and writes them side by side in
+``bench_envs.json`` under ``"impls"``; ``--impl`` times one in this process.
+A task may carry env overrides: ``FetchSlide+puck=prism``.
+
+    python -m experiments.bench_envs --out experiments/results --impls warp jax \
         --original-python .venv-ref/bin/python
     python -m experiments.bench_envs --small --out /tmp   # CPU check
 """
@@ -33,6 +38,7 @@ import envs
 from envs.fetch import fidelity
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
+IMPLS = ("warp", "jax")
 # Physics presets: overrides of the original's options, measured side by side on FetchPush.
 PRESETS = {
     "default": {},
@@ -56,8 +62,40 @@ def device_name() -> str:
     return jax.devices()[0].device_kind
 
 
+def parse_task(spec: str) -> tuple[str, dict]:
+    """``"FetchSlide+puck=prism"`` -> ``("FetchSlide", {"puck": "prism"})``."""
+    task, *items = spec.split("+")
+    if task not in TASKS:
+        raise SystemExit(f"unknown task {task!r} in {spec!r}; tasks: {TASKS}")
+    overrides = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"a task's override is key=value, got {item!r} in {spec!r}")
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key] = value
+    return task, overrides
+
+
+def memory() -> dict:
+    """Device memory in use and at its peak (bytes; XLA's allocator, plus Warp's own pool on a CUDA GPU)."""
+    stats = jax.devices()[0].memory_stats() or {}
+    out = {k: int(stats[k]) for k in ("bytes_in_use", "peak_bytes_in_use") if k in stats}
+    if jax.devices()[0].platform == "gpu":
+        try:
+            import warp
+
+            out["warp_pool_peak_bytes"] = int(warp.get_mempool_used_mem_high("cuda:0"))
+        except (ImportError, RuntimeError):
+            pass
+    return out
+
+
 def time_steps(env, batch: int, n_steps: int, repeats: int) -> dict:
-    """Compile time and median env steps/s of ``n_steps`` vmapped steps over ``batch`` envs."""
+    """Compile time, median env steps/s and device memory of ``n_steps`` vmapped steps over ``batch`` envs."""
+    env = env.sized_for(batch)
 
     @partial(jax.jit, donate_argnums=0)
     def run(state, rng):
@@ -85,12 +123,15 @@ def time_steps(env, batch: int, n_steps: int, repeats: int) -> dict:
         times.append(time.perf_counter() - t0)
     med = float(np.median(times))
     diverged = float(np.asarray(state.metrics["diverged"]).sum())
+    overflow = float(np.asarray(state.metrics["overflow"]).sum())
     return {
         "batch": batch,
         "compile_s": compile_s,
         "median_s": med,
         "steps_per_s": batch * n_steps / med,
         "diverged_in_last_step": diverged,
+        "overflow_in_last_step": overflow,
+        "memory": memory(),
     }
 
 
@@ -171,92 +212,152 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--original-tasks", nargs="+", choices=TASKS, help="tasks of the original to time (default: those timed in MJX)"
     )
-    p.add_argument("--tasks", nargs="+", choices=TASKS, help="tasks to time (default: all; --small: Reach, Push)")
+    p.add_argument("--tasks", nargs="+", help="tasks to time, TASK or TASK+key=value (default: all; --small: Reach, Push)")
     p.add_argument("--batches", nargs="+", type=int, help="batch sizes (default 256 1024 4096 16384; --small: 4)")
+    p.add_argument("--jax-batches", nargs="+", type=int, help="with --impls: MJX-JAX's batch sizes (default --batches)")
     p.add_argument("--steps", type=int, default=20, help="env steps per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls (median reported)")
     p.add_argument("--presets", nargs="*", choices=sorted(PRESETS), help="FetchPush presets to time (default: all)")
     p.add_argument(
         "--profile", nargs="*", choices=sorted(PRESETS), default=[],
-        help="FetchPush presets whose substep stages are timed apart at the last batch size",
+        help="FetchPush presets whose substep stages are timed apart at the last batch size (MJX-JAX)",
     )
+    p.add_argument("--impl", choices=("auto", *IMPLS), default="auto", help="physics implementation timed here")
+    p.add_argument("--impls", nargs="+", choices=IMPLS, help="time each in a process of its own, side by side")
     args = p.parse_args(argv)
     if args.original_python and not Path(args.original_python).exists():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")
-
-    small = args.small
-    tasks = args.tasks or (("FetchReach", "FetchPush") if small else TASKS)
-    batches = args.batches or ((4,) if small else (256, 1024, 4096, 16384))
-    presets = PRESETS if args.presets is None else {k: PRESETS[k] for k in args.presets}
     args.out.mkdir(parents=True, exist_ok=True)
     suffix = "_x64" if jax.config.jax_enable_x64 else ""
     path = args.out / f"bench_envs{suffix}.json"
-    n_steps, repeats = (2, 2) if small else (args.steps, args.repeats)
+    tasks = args.tasks or (("FetchReach", "FetchPush") if args.small else TASKS)
+    for spec in tasks:
+        parse_task(spec)
     result = {
         "device": device_name(),
         "jax": jax.__version__,
         "host_cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
-        "n_steps_per_call": n_steps,
         "x64": bool(jax.config.jax_enable_x64),
-        "tasks": {},
-        "presets": {},
     }
     if args.original_python:  # first: a time limit that cuts the MJX timings short still keeps it
-        original_tasks = list(args.original_tasks or tasks)
-        result["original"] = original_speed(args.original_python, 2.0 if small else args.original_seconds, original_tasks)
+        original_tasks = list(args.original_tasks or [parse_task(t)[0] for t in tasks])
+        result["original"] = original_speed(args.original_python, 2.0 if args.small else args.original_seconds, original_tasks)
         path.write_text(json.dumps(result, indent=2))
-    for task in tasks:
-        env = envs.make(task)
-        result["tasks"][task] = []
-        for b in batches:
-            result["tasks"][task].append(time_steps(env, b, n_steps, repeats))
+    if args.impls:
+        result["impls"] = {}
+        for impl in args.impls:
+            result["impls"][impl] = run_child(argv or sys.argv[1:], impl, args)
             path.write_text(json.dumps(result, indent=2))
-        print(task, [f"{r['steps_per_s']:.0f}" for r in result["tasks"][task]], flush=True)
-    if presets:
-        best_batch = batches[-1]
-        for name, overrides in presets.items():
-            entry = {"overrides": overrides}
-            entry["speed"] = time_steps(envs.make("FetchPush", **overrides), best_batch, n_steps, repeats)
-            if not small:
-                entry["fidelity"] = preset_fidelity(overrides)
-            result["presets"][name] = entry
-            path.write_text(json.dumps(result, indent=2))
-            print("preset", name, f"{entry['speed']['steps_per_s']:.0f}", entry.get("fidelity", {}).get("worst"), flush=True)
-    for name in args.profile:
-        result.setdefault("profile", {})[name] = stage_profile(
-            envs.make("FetchPush", **PRESETS[name]), batches[-1], repeats
-        )
-        path.write_text(json.dumps(result, indent=2))
-        print("profile", name, {k: f"{v:.2f} ms" for k, v in result["profile"][name]["ms"].items()}, flush=True)
-    if args.original_python:
-        orig = result["original"]
-        for task in [t for t in tasks if t in orig]:
-            best = max(r["steps_per_s"] for r in result["tasks"][task])
-            o = orig.get(task, {})
-            result["tasks"][task + "_ratio"] = {
-                "best_mjx_steps_per_s": best,
-                "vs_original_single_core": best / o["single_core_sps"] if o.get("single_core_sps") else None,
-                "vs_original_all_cores": best / o["vector_sps"] if o.get("vector_sps") else None,
-            }
-
+    else:
+        result["impls"] = {args.impl: measure(args, tasks, args.batches, path, result)}
+    add_ratios(result)
     path.write_text(json.dumps(result, indent=2))
+    print_table(result, path)
+
+
+def run_child(argv: list[str], impl: str, args: argparse.Namespace) -> dict:
+    """Runs this benchmark for ``impl`` in a new process; returns what it measured (also if it failed part way)."""
+    drop = {"--impls", "--original-python", "--original-seconds", "--original-tasks", "--out", "--jax-batches"}
+    keep, skipping = [], False
+    for a in argv:
+        if a.startswith("--"):
+            skipping = a in drop
+        if not skipping:
+            keep.append(a)
+    out = args.out / f"impl-{impl}"
+    cmd = [sys.executable, "-m", "experiments.bench_envs", *keep, "--impl", impl, "--out", str(out)]
+    if impl == "jax" and args.jax_batches:
+        cmd += ["--batches", *map(str, args.jax_batches)]
+    print("$", " ".join(cmd), flush=True)
+    code = subprocess.run(cmd).returncode
+    child = out / "bench_envs.json"
+    data = json.loads(child.read_text())["impls"][impl] if child.is_file() else {}
+    if code:
+        data["exit_code"] = code
+    return data
+
+
+def measure(args: argparse.Namespace, tasks: list[str], batches: list[int] | None, path: Path, result: dict) -> dict:
+    """Times ``tasks`` (and presets, profiles) on this process's implementation; rewrites ``path`` as it goes."""
+    small = args.small
+    batches = batches or ((4,) if small else (256, 1024, 4096, 16384))
+    presets = PRESETS if args.presets is None else {k: PRESETS[k] for k in args.presets}
+    n_steps, repeats = (2, 2) if small else (args.steps, args.repeats)
+    impl = envs.make("FetchReach", impl=args.impl).config.impl
+    if args.profile and impl != "jax":
+        raise SystemExit("--profile times MJX-JAX's substep stages; run it with --impl jax")
+    mine = {"physics": f"mjx-{impl}", "n_steps_per_call": n_steps, "tasks": {}, "presets": {}}
+    result.setdefault("impls", {})[args.impl] = mine
+
+    def save():
+        path.write_text(json.dumps(result, indent=2))
+
+    for spec in tasks:
+        task, overrides = parse_task(spec)
+        env = envs.make(task, impl=impl, **overrides)
+        mine["tasks"][spec] = []
+        for b in batches:
+            mine["tasks"][spec].append(time_steps(env, b, n_steps, repeats))
+            save()
+        print(impl, spec, [f"{r['steps_per_s']:.0f}" for r in mine["tasks"][spec]], flush=True)
+    for name, overrides in presets.items():
+        entry = {"overrides": overrides}
+        entry["speed"] = time_steps(envs.make("FetchPush", impl=impl, **overrides), batches[-1], n_steps, repeats)
+        if not small:
+            entry["fidelity"] = preset_fidelity({"impl": impl, **overrides})
+        mine["presets"][name] = entry
+        save()
+        print("preset", name, f"{entry['speed']['steps_per_s']:.0f}", entry.get("fidelity", {}).get("worst"), flush=True)
+    for name in args.profile:
+        mine.setdefault("profile", {})[name] = stage_profile(
+            envs.make("FetchPush", impl=impl, **PRESETS[name]), batches[-1], repeats
+        )
+        save()
+        print("profile", name, {k: f"{v:.2f} ms" for k, v in mine["profile"][name]["ms"].items()}, flush=True)
+    return mine
+
+
+def add_ratios(result: dict) -> None:
+    """Each task's best env steps/s against the original's (one core, all cores) and between the implementations."""
+    orig = result.get("original", {})
+    best = {
+        impl: {spec: max(r["steps_per_s"] for r in rows) for spec, rows in m.get("tasks", {}).items() if rows}
+        for impl, m in result["impls"].items()
+    }
+    ratios = {}
+    for impl, tasks in best.items():
+        for spec, sps in tasks.items():
+            o = orig.get(parse_task(spec)[0], {})
+            ratios.setdefault(spec, {})[impl] = {
+                "best_steps_per_s": sps,
+                "vs_original_single_core": sps / o["single_core_sps"] if o.get("single_core_sps") else None,
+                "vs_original_all_cores": sps / o["vector_sps"] if o.get("vector_sps") else None,
+            }
+    for spec, by_impl in ratios.items():
+        if {"warp", "jax"} <= set(by_impl):
+            by_impl["warp_over_jax_best"] = by_impl["warp"]["best_steps_per_s"] / by_impl["jax"]["best_steps_per_s"]
+    result["ratios"] = ratios
+
+
+def print_table(result: dict, path: Path) -> None:
     print(f"\nwrote {path}  ({result['device']}, jax {result['jax']})")
-    print(f"{'task':<20}" + "".join(f"{b:>12}" for b in batches) + "   compile_s")
-    for task in tasks:
-        rows = result["tasks"][task]
-        print(f"{task:<20}" + "".join(f"{r['steps_per_s']:>12.0f}" for r in rows) + f"   {rows[0]['compile_s']:.1f}")
-    for name, entry in result["presets"].items():
-        fid = entry.get("fidelity")
-        tag = "" if fid is None else ("  fidelity ok" if fid["passes"] else "  FAILS fidelity") + f" {fid['worst']}"
-        print(f"preset {name:<22}{entry['speed']['steps_per_s']:>12.0f}{tag}")
-    if "original" in result:
-        for name, o in result["original"].items():
-            if isinstance(o, dict) and "single_core_sps" in o:
-                print(f"{name:<20} original: 1 core {o['single_core_sps']:.0f} sps, all cores {o.get('vector_sps') or float('nan'):.0f} sps")
-        for task in [t for t in tasks if t in result["original"]]:
-            r = result["tasks"][task + "_ratio"]
-            print(f"{task:<20} original 1 core x{r['vs_original_single_core'] or float('nan'):.0f}, all cores x{r['vs_original_all_cores'] or float('nan'):.0f}")
+    for impl, m in result["impls"].items():
+        for spec, rows in m.get("tasks", {}).items():
+            cells = "".join(f"{r['batch']:>8}:{r['steps_per_s']:>9.0f}" for r in rows)
+            mem = max((r["memory"].get("peak_bytes_in_use", 0) for r in rows), default=0) / 2**30
+            compile_s = max((r["compile_s"] for r in rows), default=float("nan"))
+            print(f"{impl:<5} {spec:<24}{cells}   compile <= {compile_s:.1f} s, peak {mem:.2f} GiB")
+        for name, entry in m.get("presets", {}).items():
+            fid = entry.get("fidelity")
+            tag = "" if fid is None else ("  fidelity ok" if fid["passes"] else "  FAILS fidelity") + f" {fid['worst']}"
+            print(f"{impl:<5} preset {name:<22}{entry['speed']['steps_per_s']:>12.0f}{tag}")
+    for name, o in result.get("original", {}).items():
+        if isinstance(o, dict) and "single_core_sps" in o:
+            print(f"{name:<20} original: 1 core {o['single_core_sps']:.0f} sps, all cores {o.get('vector_sps') or float('nan'):.0f} sps")
+    for spec, by_impl in result.get("ratios", {}).items():
+        if "warp_over_jax_best" in by_impl:
+            print(f"{spec:<24} warp / jax best: x{by_impl['warp_over_jax_best']:.1f}")
 
 
 if __name__ == "__main__":

@@ -4,10 +4,12 @@ Runs ``envs.fetch.fidelity`` (the same replay the tests bound) for every task,
 optionally under physics overrides, and writes ``fidelity.json`` with the
 initial-grip error and, per recorded sequence, the grip/finger/object
 deviations in millimetres, for the MJX env and (grip path) for the same MJCF
-stepped by MuJoCo's C engine. The README's fidelity table comes from this file.
+stepped by MuJoCo's C engine (and the MJX path's distance from that C path:
+the engine's own deviation). The README's fidelity table comes from this file.
 
     python -m experiments.fidelity --out experiments/results
     python -m experiments.fidelity --out /tmp --tasks FetchPush --set iterations=10
+    python -m experiments.fidelity --out /tmp --set impl=warp
 """
 
 from __future__ import annotations
@@ -50,7 +52,9 @@ def report(task: str, overrides: dict) -> dict:
     for name, d in dev.items():
         c_path = fidelity.replay_mujoco(env, arrays, meta, name)
         d["grip_max_mujoco_c"] = float(np.linalg.norm(c_path - arrays[f"{prefix}/{name}/grip"], axis=1).max())
+        d["grip_max_vs_mujoco_c"] = float(np.linalg.norm(run["sequences"][name]["obs"][:, 0:3] - c_path, axis=1).max())
     return {
+        "physics": env.physics,
         "initial_grip_mm": float(np.abs(env.fm.initial_grip - arrays[f"{prefix}/initial_grip"]).max() * 1e3),
         "sequences_mm": {s: {k: v * 1e3 for k, v in d.items()} for s, d in dev.items()},
         "random_diverged": float(run["random"]["diverged"].sum()),
@@ -73,12 +77,13 @@ def main(argv: list[str] | None = None) -> None:
         path.write_text(json.dumps(result, indent=2))
         print(task, json.dumps(result["tasks"][task]), flush=True)
     print(f"\nwrote {path}")
-    print(f"{'task':<18}{'sequence':<14}{'grip MJX':>10}{'grip C':>10}{'fingers':>10}{'object end':>12}{'moved/orig':>16}")
+    print(f"{'task':<18}{'sequence':<14}{'grip MJX':>10}{'grip C':>10}{'MJX-C':>8}{'fingers':>10}{'object end':>12}{'moved/orig':>16}")
     for task, r in result["tasks"].items():
         print(f"{task:<18}{'initial grip':<14}{r['initial_grip_mm']:>10.2f}")
         for seq, d in r["sequences_mm"].items():
             obj = f"{d['object_final']:>12.2f}{d['object_moved']:>8.0f}/{d['object_moved_ref']:<7.0f}" if "object_final" in d else ""
-            print(f"{'':<18}{seq:<14}{d['grip_max']:>10.2f}{d['grip_max_mujoco_c']:>10.2f}{d['finger_max']:>10.2f}{obj}")
+            print(f"{'':<18}{seq:<14}{d['grip_max']:>10.2f}{d['grip_max_mujoco_c']:>10.2f}{d['grip_max_vs_mujoco_c']:>8.3f}"
+                  f"{d['finger_max']:>10.2f}{obj}")
 
 
 if __name__ == "__main__":

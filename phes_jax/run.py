@@ -40,6 +40,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
+import envs
 from phes_jax import config as cfg
 from phes_jax import report, runlog, train
 from phes_jax.checkpoint import Checkpoints, latest_epoch
@@ -321,6 +322,8 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
     for item in args.sweep:
         key, values = cfg.parse_assignment(item)
         data = cfg.set_sweep(data, key, [v for v in values.split(",") if v.strip()])
+    # the env's own machine-dependent choices (the Fetch physics implementation) go into the saved config
+    data = {**data, "env_overrides": envs.resolve(data["env"], data.get("env_overrides", {}))}
     return cfg.from_dict(data)
 
 
@@ -403,20 +406,21 @@ def _rows(metrics: dict[str, np.ndarray], epoch: int, point: int, seeds: int, ti
     return rows
 
 
-def _first_nonfinite(metrics: dict[str, np.ndarray], plan: Plan, epoch: int) -> str | None:
+def _first_problem(metrics: dict[str, np.ndarray], plan: Plan, epoch: int) -> str | None:
+    """What stops the run after ``epoch``: a non-finite metric or parameter, or physics that dropped contacts."""
     points = _point_dirs(plan)
     for key in sorted(metrics, key=lambda k: (CHECK_FIRST.index(k) if k in CHECK_FIRST else len(CHECK_FIRST), k)):
         values = metrics[key]
-        bad = np.nonzero(~np.isfinite(values) | ((key == train.NONFINITE) & (values > 0)))[0]
+        bad = np.nonzero(~np.isfinite(values) | ((key in (train.NONFINITE, train.OVERFLOW)) & (values > 0)))[0]
         if len(bad):
             r = int(bad[0])
             label, _ = points[r // plan.config.seeds]
             where = f"seed {r % plan.config.seeds}" + (f", sweep point {label}" if label else "")
-            what = (
-                f"the parameters, optimizer states or normalizers hold {int(values[r])} non-finite values"
-                if key == train.NONFINITE
-                else f"{key} = {values[r]}"
-            )
+            what = {
+                train.NONFINITE: f"the parameters, optimizer states or normalizers hold {int(values[r])} non-finite values",
+                train.OVERFLOW: f"the physics dropped contacts or constraint rows in {values[r]:.2%} of the training "
+                "env steps (MJX-Warp's buffers, sized by envs.fetch.model.bounds, overflowed: raise its bound)",
+            }.get(key, f"{key} = {values[r]}")
             return f"epoch {epoch}: {what} ({where})"
     return None
 
@@ -480,6 +484,7 @@ def execute(plan: Plan) -> int:
         "params": counts,
         "compile_s": compile_s,
         "device": jax.devices()[0].device_kind,
+        "physics": trainer.env.physics,
         "devices": mesh.size,
         "processes": jax.process_count(),
         "mesh": dict(mesh.shape),
@@ -499,7 +504,7 @@ def execute(plan: Plan) -> int:
         state, metrics = compiled(state)
         metrics = jax.device_get(metrics)
         epoch_s = time.perf_counter() - t
-        problem = _first_nonfinite(metrics, plan, epoch)
+        problem = _first_problem(metrics, plan, epoch)
         if problem:
             bar.close()
             kept = (
@@ -580,6 +585,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: no GPU found: running on the CPU with {size}", file=sys.stderr)
     else:
         print(f"{PROG}: running on {device.device_kind}", file=sys.stderr)
+    print(f"{PROG}: {config.env} physics: {plan.trainer.env.physics}", file=sys.stderr)
     processes = f" of {jax.process_count()} processes" if jax.process_count() > 1 else ""
     print(
         f"{PROG}: {mesh.size} device(s){processes}: the runs split over {mesh.shape[train.RUNS]}, "

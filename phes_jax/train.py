@@ -38,7 +38,7 @@ from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 import envs
 from phes_jax import ddpg, networks, replay
-from phes_jax.config import Config, HParams, batched_hparams
+from phes_jax.config import Config, ConfigError, HParams, batched_hparams
 from phes_jax.types import Episodes
 
 # Success is also reported at these looser distances (metres), the tolerances
@@ -52,8 +52,10 @@ NONFINITE = "train/nonfinite_params"
 # prefix of the eval metrics on held-out goals (envs with a goal_box): eval/heldout_success, ...
 HELDOUT = "eval/heldout_"
 # per-step env metrics logged (as train/<name>, the fraction of training env steps) when the env reports them;
-# "diverged": steps whose physics blew up and were reset by the env
-STEP_METRICS = ("diverged",)
+# "diverged": steps whose physics blew up and were reset by the env; "overflow": steps in which the
+# physics dropped contacts or constraint rows (MJX-Warp's fixed buffers; sized so that it cannot)
+STEP_METRICS = ("diverged", "overflow")
+OVERFLOW = "train/overflow"
 # device mesh axes: the vmapped runs, and the env batch of each run's rollouts
 RUNS, ENVS = "runs", "envs"
 
@@ -156,6 +158,13 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
     mesh = make_mesh(config, jax.devices()[:1]) if mesh is None else mesh
     env_split = NamedSharding(mesh, PartitionSpec(ENVS))
     env = envs.make(config.env, **config.env_kwargs)
+    if mesh.size > 1 and not env.shards_over_devices:
+        raise ConfigError(
+            f"{config.env} on {env.physics} steps all its envs on one device, so a run cannot use {mesh.size} "
+            "devices; use --devices 1 (or env.impl=jax, which shards)"
+        )
+    eval_count = config.eval_episodes * (2 if env.has_heldout_goals else 1)
+    env = env.sized_for(config.num_runs // mesh.shape[RUNS] * max(config.num_envs, eval_count) // mesh.shape[ENVS])
     horizon = env.episode_length
     config.validate_for_env(horizon)
     sizes = dict(obs_size=env.observation_size, goal_size=env.goal_size, action_size=env.action_size)
@@ -394,6 +403,7 @@ __all__ = [
     "ENVS",
     "HELDOUT",
     "NONFINITE",
+    "OVERFLOW",
     "RUNS",
     "TASK_TOLERANCES",
     "TrainState",

@@ -64,9 +64,9 @@ def test_weld_jdotv_is_the_c_engines_reference_term():
 def test_check_model_refuses_what_substep_does_not_cover():
     env = fetch_env("FetchReach")
     m = env.fm.mj_model
-    physics.check_model(m)
+    physics.check_model(m, "jax")
     spec = mujoco.MjSpec.from_string(
         "<mujoco><option integrator='RK4'/><worldbody><body><freejoint/><geom size='.1'/></body></worldbody></mujoco>"
     )
     with pytest.raises(ValueError, match="Euler"):
-        physics.check_model(spec.compile())
+        physics.check_model(spec.compile(), "jax")

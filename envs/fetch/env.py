@@ -9,9 +9,10 @@ Control, observation, reset and reward follow the original's
 * PickAndPlace's two position actuators get ``ctrl = finger qpos + a[3]``;
   Reach, Push and Slide ignore ``a[3]`` and pin both finger qpos to 0 after
   the substeps (then a forward pass, as the original's ``_step_callback``);
-* ``n_substeps`` physics steps per env step (``physics.substep``: ``mjx.step``
-  plus the C engine's weld reference term that MJX lacks); as with ``mj_step``,
-  positions in the observation come from the forward pass of the last substep;
+* ``n_substeps`` physics steps per env step (``physics.substep``: MJX-Warp's
+  ``mjx.step``, or MJX-JAX's plus the C engine's weld reference term that it
+  lacks); as with ``mj_step``, positions in the observation come from the
+  forward pass of the last substep;
 * site velocities are ``jac(site) @ qvel``, times ``dt = n_substeps * timestep``.
 
 With ``goal_box`` set, the goals' xy is drawn from that box of the goal range
@@ -20,7 +21,14 @@ height is drawn as without it (see ``envs.base``).
 
 A step whose state is not finite, or whose velocities exceed
 ``max_qvel``, is replaced by a fresh reset of that env (same goal), counted
-in ``metrics["diverged"]``.
+in ``metrics["diverged"]``; a step in which MJX-Warp dropped contacts or
+constraint rows (its buffers are sized so that it cannot, for up to
+``worlds`` envs per call) is counted in ``metrics["overflow"]``.
+
+The physics implementation (``impl``) is resolved once, at construction:
+``env.config.impl`` is ``"jax"`` or ``"warp"``, never ``"auto"``. States of
+both merge with ``mjx.Data.where``: MJX-Warp's contact pool is shared by all
+worlds of a call, so a ``jax.tree.map`` select over ``Data`` would break it.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from mujoco import mjx
 from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
 from envs.base import check_goal_box, check_heldout, region_xy
 from envs.fetch import physics
-from envs.fetch.model import CONES, GRIPPER_QUAT, FetchModel, Physics, build
+from envs.fetch.model import CONES, GRIPPER_QUAT, PUCKS, FetchModel, Physics, build
 
 PRECISIONS = ("highest", "high", "default")
 MAX_POS_DELTA = 0.05
@@ -66,7 +74,14 @@ class FetchConfig:
     """Every constant of a Fetch task (the original's values by default) and the physics options.
 
     Task constants are those of the original's ``__init__``; ``n_substeps * timestep``
-    must stay the original's 0.04 s control period. The solver runs 10 Newton and 10
+    must stay the original's 0.04 s control period. ``impl`` picks the physics
+    implementation: ``"warp"`` (MJX-Warp), ``"jax"`` (MJX-JAX) or ``"auto"`` (warp
+    where the default device is a CUDA GPU and warp-lang imports, else jax).
+    ``worlds`` is the most envs one call steps (every vmapped axis multiplied:
+    seeds x envs); MJX-Warp's contact pool is sized for that many. ``puck`` is the
+    Slide puck's shape: the original's ``"cylinder"`` (MJX-Warp only) or a
+    ``puck_sides``-gon ``"prism"`` (MJX-JAX has no cylinder-box collision);
+    ``"auto"`` takes the cylinder where the physics can collide it. The solver runs 10 Newton and 10
     line-search iterations, not the original's 100 / 50: in float32 the original's
     tolerance (1e-8) is never met, so MJX would run all of them every substep,
     while 10 / 10 give the same fidelity numbers as 100 / 50 (FetchPush and
@@ -98,16 +113,19 @@ class FetchConfig:
     ls_iterations: int = 10
     cone: str = "pyramidal"
     floor_contact: bool = True
+    puck: str = "auto"
     puck_sides: int = 16
     max_qvel: float = 1e3
     matmul_precision: str = "highest"
     goal_box: tuple[float, float, float, float] | None = None
+    impl: str = "auto"
+    worlds: int = 4096
 
     def validate(self) -> None:
         """Raises ``ConfigError`` naming the first invalid field."""
         for key in ("obj_range", "target_range", "distance_threshold", "timestep", "max_qvel"):
             require(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
-        for key in ("episode_length", "n_substeps", "iterations", "ls_iterations"):
+        for key in ("episode_length", "n_substeps", "iterations", "ls_iterations", "worlds"):
             val = getattr(self, key)
             require(isinstance(val, int) and val > 0, key, f"must be a positive int, got {val!r}")
         require(
@@ -125,6 +143,8 @@ class FetchConfig:
             "must be >= 0 and smaller than the object range's half-diagonal, or no object position is valid",
         )
         require(isinstance(self.puck_sides, int) and self.puck_sides >= 6, "puck_sides", "must be an int >= 6")
+        require(self.puck in ("auto", *PUCKS), "puck", f"must be 'auto' or one of {PUCKS}, got {self.puck!r}")
+        require(self.impl in ("auto", *physics.IMPLS), "impl", f"must be 'auto' or one of {physics.IMPLS}, got {self.impl!r}")
         require(len(self.target_offset) == 3, "target_offset", "must have 3 entries")
         check_goal_box(self.goal_box, self.target_range)
         require(
@@ -142,6 +162,7 @@ class FetchConfig:
             ls_iterations=self.ls_iterations,
             cone=self.cone,
             floor_contact=self.floor_contact,
+            puck=self.puck,
             puck_sides=self.puck_sides,
         )
 
@@ -187,15 +208,22 @@ class FetchEnv(GoalEnv):
 
     def __init__(self, name: str, config: FetchConfig):
         config.validate()
+        impl = physics.resolve_impl(config.impl)
+        puck = ("cylinder" if impl == "warp" else "prism") if config.puck == "auto" else config.puck
+        require(
+            not (impl == "jax" and puck == "cylinder"),
+            "puck",
+            "'cylinder' needs impl='warp' (MJX-JAX has no cylinder-box collision); use puck='prism'",
+        )
+        config = dataclasses.replace(config, impl=impl, puck=puck)
         self.name = name
         self.config = config
         self.obs_tokens = OBJECT_TOKENS if config.has_object else REACH_TOKENS
         check_tokens(self.obs_tokens, self.obs_tokens[-1].stop)
         self.tolerance = TOLERANCE[name]
         self.fm: FetchModel = build(config.xml, config.physics, config.gripper_extra_height)
-        physics.check_model(self.fm.mj_model)
-        self.sys = mjx.put_model(self.fm.mj_model)
-        self._data0 = mjx.put_data(self.fm.mj_model, self.fm.setup_data)
+        physics.check_model(self.fm.mj_model, impl)
+        self.sys, self._data0 = physics.place(self.fm.mj_model, self.fm.setup_data, impl, config.worlds)
         self._initial_grip = jnp.asarray(self.fm.initial_grip, jnp.float32)
         self._obs0 = self._obs(self._data0)
 
@@ -207,6 +235,21 @@ class FetchEnv(GoalEnv):
     @property
     def dt(self) -> float:
         return self.config.n_substeps * self.config.timestep
+
+    @property
+    def physics(self) -> str:
+        return f"mjx-{self.config.impl}"
+
+    @property
+    def shards_over_devices(self) -> bool:
+        # MJX-Warp's custom calls take every world of a call on one device
+        return self.config.impl == "jax"
+
+    def sized_for(self, worlds: int) -> "FetchEnv":
+        """This task with MJX-Warp's contact pool sized for ``worlds`` envs per call (MJX-JAX: itself)."""
+        if self.config.impl == "jax" or worlds == self.config.worlds:
+            return self
+        return FetchEnv(self.name, dataclasses.replace(self.config, worlds=worlds))
 
     # -- observation --------------------------------------------------------------
     def _site_vel(self, data: mjx.Data, site: int, mask: np.ndarray) -> tuple[jax.Array, jax.Array]:
@@ -295,7 +338,7 @@ class FetchEnv(GoalEnv):
         unrotated, at its setup height); ``tests/test_fetch_env.py`` checks this
         against a full forward pass.
         """
-        data, obs = self._data0, self._obs0
+        data, obs = physics.fresh(self._data0), self._obs0
         if self.config.has_object:
             adr = self.fm.object_qpos_adr
             data = data.replace(qpos=data.qpos.at[adr : adr + 2].set(object_xy))
@@ -309,7 +352,7 @@ class FetchEnv(GoalEnv):
             obs=self._goal_obs(obs, goal),
             reward=self.compute_reward(ag, goal),
             done=zero,
-            metrics={"is_success": self.is_success(ag, goal), "diverged": zero},
+            metrics={"is_success": self.is_success(ag, goal), "diverged": zero, "overflow": zero},
             info={
                 "steps": jnp.zeros((), jnp.int32),
                 "rng": jax.random.PRNGKey(0) if rng is None else rng,
@@ -331,6 +374,7 @@ class FetchEnv(GoalEnv):
     def physics_step(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         """One env step of the original's control: mocap and finger targets, then the substeps."""
         fm = self.fm
+        data = physics.clear_overflow(data)
         action = jnp.clip(action, -1.0, 1.0)
         gripper = jnp.zeros(()) if self.config.block_gripper else action[3]
         if fm.finger_act.size:
@@ -353,13 +397,14 @@ class FetchEnv(GoalEnv):
     def step(self, state: State, action: jax.Array) -> State:
         """Applies ``action``; ``done`` is 1 once ``episode_length`` steps have run."""
         data = self.physics_step(state.pipeline_state, action)
+        overflow = physics.overflowed(data)
         obs = self._obs(data)
         bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(obs)))
         bad = bad | jnp.any(jnp.abs(data.qvel) > self.config.max_qvel)
         goal = state.obs["desired_goal"]
         rng, k_obj = jax.random.split(state.info["rng"])
         fresh = self.reset_to(self.sample_object_xy(k_obj) if self.config.has_object else None, goal)
-        data = jax.tree.map(lambda f, d: jnp.where(bad, f, d), fresh.pipeline_state, data)
+        data = data.where(bad, fresh.pipeline_state)
         obs = jnp.where(bad, fresh.obs["observation"], obs)
         ag = self._achieved(obs)
         steps = state.info["steps"] + 1
@@ -368,7 +413,11 @@ class FetchEnv(GoalEnv):
             obs=self._goal_obs(obs, goal),
             reward=self.compute_reward(ag, goal),
             done=(steps >= self.config.episode_length).astype(jnp.float32),
-            metrics={"is_success": self.is_success(ag, goal), "diverged": bad.astype(jnp.float32)},
+            metrics={
+                "is_success": self.is_success(ag, goal),
+                "diverged": bad.astype(jnp.float32),
+                "overflow": overflow.astype(jnp.float32),
+            },
             info={**state.info, "steps": steps, "rng": rng},
         )
 
@@ -381,5 +430,10 @@ def _factory(name: str):
     return make
 
 
+def _resolve(overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` with the physics implementation chosen (``physics.resolve_impl``)."""
+    return {**overrides, "impl": physics.resolve_impl(overrides.get("impl", "auto"))}
+
+
 for _name in TASKS:
-    register(_name, _factory(_name))
+    register(_name, _factory(_name), _resolve)

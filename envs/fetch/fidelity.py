@@ -88,11 +88,14 @@ def rollout(env: FetchEnv, state: State, actions: jax.Array) -> dict[str, jax.Ar
     }
 
 
-# One episode at a time: on a CPU a vmapped MJX rollout of a few dozen episodes runs
-# for tens of minutes, one env at a time takes seconds per episode after one compile.
+# MJX-JAX: one episode at a time (on a CPU a vmapped MJX-JAX rollout of a few dozen episodes
+# runs for tens of minutes, one env at a time takes seconds per episode after one compile).
+# MJX-Warp: every episode in one vmapped rollout (its CPU kernels cost per call, hardly per world).
 _rollout = jax.jit(rollout, static_argnums=0)
 _state_at = jax.jit(state_at, static_argnums=0)
 _reset = jax.jit(lambda env, rng: env.reset(rng), static_argnums=0)
+_batch_rollout = jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)), static_argnums=0)
+_batch_state_at = jax.jit(jax.vmap(state_at, in_axes=(None, 0, 0, 0)), static_argnums=0)
 
 
 def kick_state(env: FetchEnv) -> tuple[np.ndarray, np.ndarray]:
@@ -104,11 +107,13 @@ def kick_state(env: FetchEnv) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random: int, seed: int = 0) -> dict:
-    """Replays the task's recorded runs, a divergence kick and ``n_random`` random-action episodes, one at a time.
+    """Replays the task's recorded runs, a divergence kick and ``n_random`` random-action episodes.
 
     The recorded runs are the 50-step sequences plus ``obs_layout`` (its 5
     actions padded with zeros). ``kick`` starts from :func:`kick_state` with
-    random actions, so the divergence guard must fire on its first step.
+    random actions, so the divergence guard must fire on its first step. On
+    MJX-Warp every episode runs in one vmapped rollout (``env.config.worlds``
+    must hold them all), on MJX-JAX one at a time.
 
     Returns:
       ``{"sequences": {name: paths}, "random": paths}``, paths as numpy arrays from :func:`rollout`.
@@ -124,10 +129,18 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
     actions = [np.pad(arrays[f"{p}/{n}/actions"], ((0, T - arrays[f"{p}/{n}/actions"].shape[0]), (0, 0))) for n in names]
     actions.append(rng.uniform(-1, 1, (T, A)))
     actions = np.concatenate([np.stack(actions), rng.uniform(-1, 1, (n_random, T, A))])
-    states = [_state_at(env, q, v, g) for (q, v), g in zip(starts, goals)]
-    states += [_reset(env, k) for k in jax.random.split(jax.random.PRNGKey(seed), n_random)]
-    paths = [jax.tree.map(np.asarray, _rollout(env, st, a)) for st, a in zip(states, actions)]
-    out = jax.tree.map(lambda *x: np.stack(x), *paths)
+    resets = [_reset(env, k) for k in jax.random.split(jax.random.PRNGKey(seed), n_random)]
+    if env.config.impl == "warp":
+        if len(actions) > env.config.worlds:
+            raise ValueError(f"{len(actions)} episodes in one rollout need the env built with worlds >= {len(actions)}")
+        qpos = np.stack([q for q, _ in starts] + [np.asarray(r.pipeline_state.qpos) for r in resets])
+        qvel = np.stack([v for _, v in starts] + [np.asarray(r.pipeline_state.qvel) for r in resets])
+        goal = np.stack(goals + [np.asarray(r.obs["desired_goal"]) for r in resets]).astype(np.float32)
+        out = jax.tree.map(np.asarray, _batch_rollout(env, _batch_state_at(env, qpos, qvel, goal), actions))
+    else:
+        states = [_state_at(env, q, v, g) for (q, v), g in zip(starts, goals)] + resets
+        paths = [jax.tree.map(np.asarray, _rollout(env, st, a)) for st, a in zip(states, actions)]
+        out = jax.tree.map(lambda *x: np.stack(x), *paths)
     names.append("kick")
     k = len(names)
     return {

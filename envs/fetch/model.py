@@ -1,10 +1,13 @@
 """Builds the MuJoCo model of a Fetch task and runs the original's arm setup, in numpy.
 
 Everything here happens once, at env construction, on the CPU with plain
-MuJoCo: load the task MJCF (``assets/``), put the Slide puck mesh in place,
-apply the physics options of the config, look up every id, and replay the
-original's ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get
-the initial state that every reset starts from.
+MuJoCo: load the task MJCF (``assets/``), give the Slide puck the shape the
+physics implementation collides (the original's cylinder on MJX-Warp, a
+convex prism mesh on MJX-JAX, which has no cylinder-box collision), apply the
+physics options of the config, look up every id, and replay the original's
+``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get the initial
+state that every reset starts from. :func:`bounds` sizes MJX-Warp's contact
+and constraint buffers from the model.
 """
 
 from __future__ import annotations
@@ -27,6 +30,21 @@ GRIPPER_SETUP_OFFSET = np.array([-0.498, 0.005, -0.431])
 GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
 SETUP_STEPS = 10
 CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+PUCKS = ("cylinder", "prism")
+
+_G = mujoco.mjtGeom
+# The most contacts MuJoCo Warp's narrow phase (3.17) writes for one geom pair, by the pair's
+# types: box-box and plane-box clip up to 8 points (collision_primitive_core.py), plane-cylinder
+# 4, the convex (GJK/EPA multi-contact) path 4 (collision_convex.py). Pairs not listed here
+# are refused by :func:`bounds`.
+PAIR_CONTACTS = {
+    frozenset({_G.mjGEOM_BOX}): 8,
+    frozenset({_G.mjGEOM_PLANE, _G.mjGEOM_BOX}): 8,
+    frozenset({_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER}): 4,
+    frozenset({_G.mjGEOM_PLANE, _G.mjGEOM_MESH}): 4,
+    frozenset({_G.mjGEOM_BOX, _G.mjGEOM_CYLINDER}): 4,
+    frozenset({_G.mjGEOM_BOX, _G.mjGEOM_MESH}): 4,
+}
 
 
 def puck_vertices(radius: float, half_height: float, sides: int) -> np.ndarray:
@@ -52,6 +70,7 @@ class Physics:
     ls_iterations: int
     cone: str
     floor_contact: bool
+    puck: str
     puck_sides: int
 
 
@@ -93,7 +112,7 @@ class FetchModel:
 
 def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_file(str(ASSETS / xml))
-    if xml == "slide.xml":
+    if xml == "slide.xml" and physics.puck == "prism":
         geom = spec.geom("object0")
         radius, half_height = geom.size[0], geom.size[1]
         mesh = spec.add_mesh()
@@ -188,3 +207,42 @@ def build(xml: str, physics: Physics, gripper_extra_height: float) -> FetchModel
         height_offset=height_offset,
         setup_data=data,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """Per-world upper bounds of a model's contacts and constraint rows (see :func:`bounds`)."""
+
+    contacts: int
+    rows: int
+
+
+def bounds(model: mujoco.MjModel) -> Bounds:
+    """The most contacts and constraint rows one world of ``model`` can have at once.
+
+    Contacts: every explicit pair at the most points its geom types produce
+    (``PAIR_CONTACTS``). Rows: 6 per weld, each contact's rows (pyramidal cone:
+    ``2 (condim - 1)``, 1 for condim 1; elliptic: ``condim``), one per limited
+    joint (only one side of a range can be violated) and one per dof with
+    friction loss. MJX-Warp's contact pool holds ``contacts`` times the worlds of
+    one call and its constraint arrays ``rows`` per world, so neither can overflow.
+
+    Raises:
+      ValueError: the model collides geoms outside explicit pairs, has a pair of
+        types without a known bound, or has equalities other than welds or tendons.
+    """
+    if np.any((model.geom_contype != 0) | (model.geom_conaffinity != 0)):
+        raise ValueError("envs.fetch.model.bounds covers explicit <pair> contacts only; set contype=conaffinity=0")
+    if model.ntendon or not np.all(model.eq_type == mujoco.mjtEq.mjEQ_WELD):
+        raise ValueError("envs.fetch.model.bounds covers weld equalities and no tendons")
+    pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    contacts = rows = 0
+    for p in range(model.npair):
+        types = frozenset(_G(model.geom_type[g]) for g in (model.pair_geom1[p], model.pair_geom2[p]))
+        if types not in PAIR_CONTACTS:
+            raise ValueError(f"no contact bound for pair {p} of geom types {sorted(t.name for t in types)}")
+        n, condim = PAIR_CONTACTS[types], int(model.pair_dim[p])
+        contacts += n
+        rows += n * ((1 if condim == 1 else 2 * (condim - 1)) if pyramidal else condim)
+    rows += 6 * model.neq + int(np.sum(model.jnt_limited)) + int(np.sum(model.dof_frictionloss > 0))
+    return Bounds(contacts=contacts, rows=rows)

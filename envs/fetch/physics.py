@@ -1,4 +1,10 @@
-"""One physics substep as MuJoCo's C engine takes it, on MJX.
+"""One physics substep as MuJoCo's C engine takes it, on either MJX implementation.
+
+MJX 3.17 has two implementations behind one API (``mjx.Model.impl``):
+MJX-Warp (``"warp"``, MuJoCo Warp's kernels through XLA custom calls; CUDA
+GPUs, and slowly the CPU) and MJX-JAX (``"jax"``, pure XLA). MJX-Warp's
+``mjx.step`` already takes the C engine's steps; MJX-JAX's does not, and
+:func:`substep` corrects it:
 
 MuJoCo's C engine (the original's, and 3.17's) subtracts ``Jdot * qvel`` from
 the reference acceleration of connect and weld constraints
@@ -10,6 +16,11 @@ inserted after the velocity stage, where ``cvel`` and ``cdof_dot`` exist.
 
 The correction is written for body-to-body welds (the Fetch mocap weld) and
 :func:`check_model` refuses models it does not cover.
+
+MJX-Warp flags what its fixed buffers could not hold in ``Data``'s per-world
+``overflow`` bitmask (never cleared by the engine): :func:`clear_overflow`
+and :func:`overflowed` turn it into a per-step flag, so a dropped contact or
+constraint row is counted, never silent.
 """
 
 from __future__ import annotations
@@ -21,20 +32,119 @@ import numpy as np
 from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
+from mujoco.mjx._src.types import tree_path_to_attr_str
+from mujoco.mjx.warp.types import DATA_NON_VMAP
+
+from envs.base import require
+from envs.fetch.model import bounds
 
 
-def check_model(model: mujoco.MjModel) -> None:
-    """Raises ``ValueError`` unless :func:`substep` reproduces ``mj_step`` for ``model``.
+IMPLS = ("jax", "warp")
+# MJX-Warp's overflow bits that mean lost work (contacts, constraint rows, collision candidates);
+# reaching the solver's iteration limits is not among them (it is the expected case in float32).
+_ITERATION_BITS = 1 << 9 | 1 << 10  # mujoco_warp OverflowType.ITERATIONS | LS_ITERATIONS
+_ALL_BITS = (1 << 12) - 1  # mujoco_warp OverflowType.ALL
+LOSSY_OVERFLOW = _ALL_BITS & ~_ITERATION_BITS
 
-    Covered: the Euler integrator, no sensors, and equality constraints that are
-    all body-to-body welds (their rows come first in the constraint arrays).
+
+def warp_available() -> bool:
+    """True when MuJoCo Warp and its runtime warp-lang import."""
+    from mujoco.mjx import warp as mjx_warp
+
+    return bool(mjx_warp.WARP_INSTALLED) and mjx_warp.mujoco_warp is not None
+
+
+def cuda_default() -> bool:
+    """True when JAX's default device is a CUDA GPU."""
+    return jax.devices()[0].platform == "gpu" and "cuda" in jax.devices()[0].client.platform_version.lower()
+
+
+def resolve_impl(impl: str) -> str:
+    """The implementation ``"auto"``, ``"jax"`` or ``"warp"`` stands for here.
+
+    ``"auto"``: MJX-Warp where the default device is a CUDA GPU and warp-lang
+    imports, else MJX-JAX.
+
+    Raises:
+      ConfigError: an unknown name, or ``"warp"`` without warp-lang or on a device
+        that is neither a CUDA GPU nor the CPU.
     """
+    require(impl in ("auto", *IMPLS), "impl", f"must be 'auto' or one of {IMPLS}, got {impl!r}")
+    if impl == "auto":
+        return "warp" if cuda_default() and warp_available() else "jax"
+    if impl == "warp":
+        require(
+            warp_available(),
+            "impl",
+            "'warp' needs MuJoCo Warp's runtime warp-lang 1.18.0: pip install -e '.[warp]' "
+            "(or impl='jax'/'auto')",
+        )
+        require(
+            cuda_default() or jax.devices()[0].platform == "cpu",
+            "impl",
+            f"'warp' runs on CUDA GPUs and the CPU, not on {jax.devices()[0].platform}; use impl='jax'",
+        )
+    return impl
+
+
+def check_model(model: mujoco.MjModel, impl: str) -> None:
+    """Raises ``ValueError`` unless :func:`substep` on ``impl`` reproduces ``mj_step`` for ``model``.
+
+    MJX-JAX (the weld correction): the Euler integrator, no sensors, equality
+    constraints that are all body-to-body welds (their rows come first in the
+    constraint arrays), and no cylinder-box pair (MJX-JAX has no collision
+    function for it). MJX-Warp: contacts and rows that ``model.bounds`` can bound.
+    """
+    if impl not in IMPLS:
+        raise ValueError(f"physics implementation must be one of {IMPLS}, got {impl!r}")
+    if impl == "warp":
+        bounds(model)
+        return
+    types = [{int(model.geom_type[model.pair_geom1[p]]), int(model.geom_type[model.pair_geom2[p]])} for p in range(model.npair)]
+    if {int(mujoco.mjtGeom.mjGEOM_CYLINDER), int(mujoco.mjtGeom.mjGEOM_BOX)} in types:
+        raise ValueError("MJX-JAX has no cylinder-box collision: use the Slide puck prism (puck='prism') or impl='warp'")
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise ValueError("envs.fetch.physics.substep implements the Euler integrator only")
     if model.nsensor:
         raise ValueError("envs.fetch.physics.substep does not compute sensors")
     if not np.all(model.eq_type == mujoco.mjtEq.mjEQ_WELD) or not np.all(model.eq_objtype == mujoco.mjtObj.mjOBJ_BODY):
         raise ValueError("envs.fetch.physics.substep corrects body-to-body weld equalities only")
+
+
+def place(model: mujoco.MjModel, data: mujoco.MjData, impl: str, worlds: int) -> tuple[mjx.Model, mjx.Data]:
+    """``model`` and ``data`` on the default device for ``impl``.
+
+    MJX-Warp: the contact pool holds ``bounds(model).contacts`` per world for
+    ``worlds`` worlds stepped in one call (every vmapped axis multiplied), the
+    constraint arrays ``bounds(model).rows`` per world, and only lossy overflows
+    print a warning (not the solver reaching its iteration limits).
+    """
+    if impl == "jax":
+        return mjx.put_model(model, impl="jax"), mjx.put_data(model, data, impl="jax")
+    import warp
+
+    warp.config.quiet = True  # no line per loaded kernel module
+    b = bounds(model)
+    m = mjx.put_model(model, impl="warp")
+    m = m.tree_replace({"opt._impl.warn_overflow": LOSSY_OVERFLOW})
+    d = mjx.put_data(model, data, impl="warp", naconmax=b.contacts * worlds, njmax=b.rows)
+    return m, d
+
+
+def fresh(template: mjx.Data) -> mjx.Data:
+    """``template`` (from :func:`place`) with MJX-Warp's shared contact pool made anew inside the trace.
+
+    The pool (``contact``, ``nacon``, ...: one set of arrays for every world of a
+    call) is rewritten by each collision pass, so zeros do; building them here
+    keeps hundreds of MB of pool out of the compiled program's constants.
+    """
+    if template.impl != mjx.Impl.WARP:
+        return template
+
+    def leaf(path, x):
+        return jnp.zeros(x.shape, x.dtype) if tree_path_to_attr_str(path) in DATA_NON_VMAP else x
+
+    return jax.tree_util.tree_map_with_path(leaf, template)
 
 
 def _derive_quat(q: jax.Array, omega: jax.Array) -> jax.Array:
@@ -83,7 +193,10 @@ def correct_reference(m: mjx.Model, d: mjx.Data) -> mjx.Data:
 
 
 def substep(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """``mjx.step`` with the C engine's weld reference correction (see the module docstring)."""
+    """One ``mj_step``: MJX-Warp's ``mjx.step``, or MJX-JAX's with the C engine's weld reference
+    correction (see the module docstring)."""
+    if m.impl == mjx.Impl.WARP:
+        return mjx.step(m, d)
     d = mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
     d = correct_reference(m, d)
@@ -91,3 +204,21 @@ def substep(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     d = mjx.fwd_acceleration(m, d)
     d = mjx.solve(m, d)
     return mjx.euler(m, d)
+
+
+def clear_overflow(d: mjx.Data) -> mjx.Data:
+    """``d`` with MJX-Warp's overflow flags cleared (MJX-JAX data: unchanged)."""
+    if d.impl != mjx.Impl.WARP:
+        return d
+    return d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})
+
+
+def overflowed(d: mjx.Data) -> jax.Array:
+    """True where MJX-Warp dropped contacts or constraint rows since :func:`clear_overflow` (MJX-JAX: False).
+
+    Per world inside ``vmap``; one contact pool serves every world of a call, so
+    when it overflows every world of the call is flagged.
+    """
+    if d.impl != mjx.Impl.WARP:
+        return jnp.zeros((), bool)
+    return (d._impl.overflow & LOSSY_OVERFLOW) != 0
