@@ -183,6 +183,8 @@ def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) 
                 {
                     "exp": exp,
                     "env": config.env,
+                "physics": m.trainer.env.physics,
+                    "physics": m.trainer.env.physics,
                     "num_envs": num_envs,
                     "updates_per_cycle": config.updates_per_cycle,
                     "batch_size": config.batch_size,
@@ -240,6 +242,7 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
         row = {
             "exp": "E0",
             "env": env,
+            "physics": m.trainer.env.physics,
             "num_envs": config.num_envs,
             "updates_per_cycle": config.updates_per_cycle,
             "steps_per_epoch": m.trainer.steps_per_epoch,

@@ -218,3 +218,23 @@ def test_fetch_reach_end_to_end(tmp_path):
     rows = runlog.read_rows(out)
     assert len(rows) == 1 and 0.0 <= rows[0]["eval/success"] <= 1.0
     assert rows[0]["train/env_steps"] == 2 * 50
+
+
+@pytest.mark.slow
+@pytest.mark.warp
+def test_fetch_reach_on_warp_with_vmapped_seeds(tmp_path):
+    """MJX-Warp under two vmapped seeds (one contact pool for 2 x 2 worlds); the choice is saved with the run."""
+    out = tmp_path / "reach-warp"
+    argv = [
+        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
+        "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
+        "--set", "network.hidden=32", "--set", "env.impl=warp", "--out", str(out), "--compile-cache", "off",
+    ]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "FetchReach physics: mjx-warp" in proc.stderr
+    assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == "warp"
+    assert json.loads((out / run.SUMMARY_FILE).read_text())["physics"] == "mjx-warp"
+    rows = runlog.read_rows(out)
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["train/overflow"] == 0.0 for r in rows)
+    assert rows[0]["train/env_steps"] == 2 * 50 and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]

@@ -123,7 +123,8 @@ def place(model: mujoco.MjModel, data: mujoco.MjData, impl: str, worlds: int) ->
         return mjx.put_model(model, impl="jax"), mjx.put_data(model, data, impl="jax")
     import warp
 
-    warp.config.quiet = True  # no line per loaded kernel module
+    warp.config.quiet = True  # no start-up banner
+    warp.config.log_level = max(warp.config.log_level, warp.LOG_WARNING)  # no line per loaded kernel module
     b = bounds(model)
     m = mjx.put_model(model, impl="warp")
     m = m.tree_replace({"opt._impl.warn_overflow": LOSSY_OVERFLOW})
