@@ -283,24 +283,31 @@ def _frames(state: envs.State) -> Frames:
 
 def make_rollout(
     trainer: train.Trainer, episodes: int
-) -> Callable[[ddpg.AgentState, jax.Array], tuple[Frames, jax.Array]]:
-    """The jitted ``rollout(agent_state, rng) -> (frames, success)`` of ``episodes`` deterministic episodes.
+) -> Callable[[ddpg.AgentState, jax.Array], tuple[Frames, jax.Array, jax.Array]]:
+    """The jitted ``rollout(agent_state, rng) -> (frames, success, overflow)`` of ``episodes`` deterministic episodes.
 
     They are the trainer's evaluation episodes (``Trainer.rollout`` with
     ``explore=False``); ``success [episodes]`` is 1 where the last step reaches the
-    goal, as ``eval/success`` counts it.
+    goal, as ``eval/success`` counts it; ``overflow`` the fraction of steps in which
+    the physics dropped contacts (MJX-Warp's contact pool is sized for the run's
+    envs per call; :func:`play` refuses what it drops).
     """
     env = trainer.env
 
-    def rollout(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[Frames, jax.Array]:
-        played, _, frames = trainer.rollout(agent_state, rng, episodes, explore=False, trace=_frames)
-        return frames, env.is_success(played.ag[:, -1], played.goal[:, -1])
+    def rollout(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[Frames, jax.Array, jax.Array]:
+        played, metrics, frames = trainer.rollout(agent_state, rng, episodes, explore=False, trace=_frames)
+        success = env.is_success(played.ag[:, -1], played.goal[:, -1])
+        return frames, success, metrics.get("overflow", 0.0)
 
     return jax.jit(rollout)
 
 
 def play(plan: Plan, agent: ddpg.AgentState, episodes: int, seed: int) -> tuple[Frames, np.ndarray]:
-    """Compiles and plays ``episodes`` deterministic episodes from ``PRNGKey(seed)``; host arrays back."""
+    """Compiles and plays ``episodes`` deterministic episodes from ``PRNGKey(seed)``; host arrays back.
+
+    Raises:
+      ValueError: the physics dropped contacts (more episodes than the run's envs per call).
+    """
     rng = jax.random.PRNGKey(seed)
     t = time.perf_counter()
     compiled = make_rollout(plan.trainer, episodes).lower(agent, rng).compile()
@@ -309,7 +316,13 @@ def play(plan: Plan, agent: ddpg.AgentState, episodes: int, seed: int) -> tuple[
         "(or loaded it from the cache)",
         file=sys.stderr,
     )
-    return jax.device_get(compiled(agent, rng))
+    frames, success, overflow = jax.device_get(compiled(agent, rng))
+    if overflow > 0:
+        raise ValueError(
+            f"the physics dropped contacts playing {episodes} episodes at once (more than the run's envs per call); "
+            "pass fewer --episodes"
+        )
+    return frames, success
 
 
 class SceneRenderer:
@@ -399,7 +412,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     camera = Camera(args.lookat, args.distance, args.azimuth, args.elevation)
     # the GL context first: a machine that cannot render fails in seconds, not after the compile
     with SceneRenderer(env.fm.mj_model, camera, args.height, args.width) as scene:
-        frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
+        try:
+            frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
+        except ValueError as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            return 2
         steps = frames.qpos.shape[1]
         plan.out.parent.mkdir(parents=True, exist_ok=True)
         pictures = (
