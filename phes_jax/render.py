@@ -253,6 +253,7 @@ def prepare(args: argparse.Namespace) -> Plan:
     out = Path(args.out)
     if out.suffix.lower() != ".mp4":
         raise cfg.ConfigError(f"--out {out}: the video is written as mp4; name a .mp4 file")
+    run.check_writable(out.parent)
     trainer = train.make_train(config)
     return Plan(
         config=config,

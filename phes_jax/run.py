@@ -30,6 +30,7 @@ import json
 import os
 import re
 import sys
+import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
@@ -341,6 +342,31 @@ def _device_memory() -> tuple[int, str]:
     return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "host memory (CPU backend)"
 
 
+def check_writable(folder: Path, flag: str = "--out") -> None:
+    """Raises ``ConfigError`` unless files can be written in ``folder`` (created for the check, then removed).
+
+    Folders the check creates are removed again, so checking writes nothing.
+    """
+    made = []
+    path = folder
+    while not path.exists() and path != path.parent:
+        made.append(path)
+        path = path.parent
+    try:
+        if not path.is_dir():
+            raise NotADirectoryError(f"{path} is not a folder")
+        for p in reversed(made):
+            p.mkdir()
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise cfg.ConfigError(f"{flag} {folder} cannot be written: {e.strerror or e}") from None
+    finally:
+        for p in made:
+            if p.is_dir() and not any(p.iterdir()):
+                p.rmdir()
+
+
 def _gib(n: float) -> str:
     return f"{n / 2**30:.2f} GiB"
 
@@ -372,8 +398,9 @@ def prepare(args: argparse.Namespace) -> Plan:
                 f"--out {out} holds a different run: {'; '.join(diff)}; resume with the original options "
                 "(or only --out DIR --resume, which takes the saved config)"
             )
-    elif out.exists() and any(out.iterdir()):
-        raise cfg.ConfigError(f"--out {out} is not empty and holds no run; choose another --out")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise cfg.ConfigError(f"--out {out} is not an empty folder and holds no run; choose another --out")
+    check_writable(out)
     trainer = train.make_train(config, train.make_mesh(config, devices))
     memory = train.state_bytes(trainer)
     limit, where = _device_memory()

@@ -63,6 +63,10 @@ def error_line(capsys, argv):
         (["--sweep", "replay.alpha=0.5,2"], "alpha"),
         (["--set", "env.max_stepp=0.2"], "max_stepp"),
         (["--resume"], "--resume needs --out"),
+        (["--out", "/proc/x"], "--out /proc/x cannot be written"),
+        (["--out", "/etc/hostname/run"], "cannot be written: /etc/hostname is not a folder"),
+        (["--env", "FetchPush", "--set", "env.impl=cuda"], "'impl': must be 'auto' or one of"),
+        (["--env", "FetchSlide", "--set", "env.impl=jax", "--set", "env.puck=cylinder"], "needs impl='warp'"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(capsys, no_training, argv, message):
