@@ -23,8 +23,10 @@ test-fidelity: install
 test-quick: install
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
+# FetchReach on MJX-Warp: on a 2-core CPU an epoch of the CPU default compiles in ~15 s and runs in ~80 s
+# (on MJX-JAX: minutes, and over 10 minutes), so its 6 epochs fit in 10 minutes; on a GPU, the full preset.
 run: install
-	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
 # Side environment with the original gymnasium-robotics 1.4.2 (needs mujoco <= 3.11).
 $(REF_VENV)/bin/python:

@@ -173,6 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_compile_cache(p)
     p.add_argument(
+        "--progress",
+        choices=("auto", "cycle", "epoch"),
+        default="auto",
+        help="what the progress bar counts: cycles (reported from inside the compiled epoch; such a program is "
+        "not kept in the compile cache) or epochs; auto: cycles on the CPU, epochs on a GPU (default: auto)",
+    )
+    p.add_argument(
         "--dry-run",
         action="store_true",
         help="check everything, print the resolved config and the memory it needs, then exit without training",
@@ -277,6 +284,26 @@ def select_devices(requested: str) -> list[jax.Device]:
     return [d for p in range(processes) for d in [d for d in available if d.process_index == p][:per_process]]
 
 
+class CycleProgress:
+    """The progress bar's count of cycles, advanced from inside the compiled epoch (``train.make_train``'s ``on_cycle``).
+
+    Args:
+      updates_per_cycle: gradient steps per cycle (a run's step count tells its cycles done).
+    """
+
+    def __init__(self, updates_per_cycle: int):
+        self.updates_per_cycle, self.bar = updates_per_cycle, None
+
+    def __call__(self, updates: jax.Array) -> None:
+        if self.bar is not None:
+            self.advance(int(np.max(updates)) // self.updates_per_cycle)
+
+    def advance(self, cycles: int) -> None:
+        """Moves the bar to ``cycles`` done (never back)."""
+        if cycles > self.bar.n:
+            self.bar.update(cycles - self.bar.n)
+
+
 @dataclasses.dataclass(frozen=True)
 class Plan:
     """A checked run, ready to execute (nothing compiled yet).
@@ -287,6 +314,7 @@ class Plan:
       out: the run folder.
       resume_from: epochs done at the checkpoint to resume from, or None for a fresh start.
       memory: ``train.state_bytes`` of the run.
+      progress: counts cycles for the progress bar (``--progress cycle``), or None: the bar counts epochs.
     """
 
     config: cfg.Config
@@ -294,6 +322,7 @@ class Plan:
     out: Path
     resume_from: int | None
     memory: dict[str, int]
+    progress: CycleProgress | None
 
 
 def _on_cpu() -> bool:
@@ -401,7 +430,9 @@ def prepare(args: argparse.Namespace) -> Plan:
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise cfg.ConfigError(f"--out {out} is not an empty folder and holds no run; choose another --out")
     check_writable(out)
-    trainer = train.make_train(config, train.make_mesh(config, devices))
+    per_cycle = args.progress == "cycle" or (args.progress == "auto" and _on_cpu())
+    progress = CycleProgress(config.updates_per_cycle) if per_cycle else None
+    trainer = train.make_train(config, train.make_mesh(config, devices), on_cycle=progress)
     memory = train.state_bytes(trainer)
     limit, where = _device_memory()
     if memory["per_device"] > limit:
@@ -412,7 +443,7 @@ def prepare(args: argparse.Namespace) -> Plan:
             f"{_gib(limit)}; lower replay.capacity, --seeds or the sweep"
         )
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
-    return Plan(config, trainer, out, resume_from, memory)
+    return Plan(config, trainer, out, resume_from, memory, progress)
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -517,14 +548,17 @@ def execute(plan: Plan) -> int:
         "mesh": dict(mesh.shape),
     }
     last_saved = plan.resume_from or 0
+    cycles = config.cycles_per_epoch if plan.progress else 1
     bar = tqdm(
-        total=config.epochs,
-        initial=start,
-        desc=f"{config.env} epochs",
-        unit="epoch",
+        total=config.epochs * cycles,
+        initial=start * cycles,
+        desc=f"{config.env} {'cycles' if plan.progress else 'epochs'}",
+        unit="cycle" if plan.progress else "epoch",
         dynamic_ncols=True,
         disable=not primary,
     )
+    if plan.progress is not None:
+        plan.progress.bar = bar
     status = 0
     for epoch in range(start + 1, config.epochs + 1):
         t = time.perf_counter()
@@ -557,7 +591,10 @@ def execute(plan: Plan) -> int:
             if primary:
                 _write_reports(plan, extra)
         bar.set_postfix(success=f"{float(np.mean(metrics[report.SUCCESS])):.3f}", sps=f"{timing['time/sps']:.0f}")
-        bar.update(1)
+        if plan.progress is None:
+            bar.update(1)
+        else:
+            plan.progress.advance(epoch * cycles)
     bar.close()
     for log in logs.values():
         log.close()

@@ -140,7 +140,9 @@ def make_mesh(config: Config, devices: Sequence[jax.Device] | None = None) -> Me
     return Mesh(np.asarray(devices).reshape(shape), (RUNS, ENVS), axis_types=(AxisType.Auto, AxisType.Auto))
 
 
-def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
+def make_train(
+    config: Config, mesh: Mesh | None = None, on_cycle: Callable[[jax.Array], None] | None = None
+) -> Trainer:
     """Builds the env, networks, agent and buffer of ``config`` and the pure ``init`` / ``epoch``.
 
     Nothing is compiled here. ``batched`` vmaps both functions over the runs
@@ -150,6 +152,10 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
     Args:
       config: a validated config.
       mesh: from ``make_mesh``; default: the first device alone.
+      on_cycle: called from inside the compiled epoch after every cycle with the
+        run's gradient steps so far (``jax.debug.callback``; under the runs' vmap,
+        once per run), for a progress display; None: no callback (a program with
+        host callbacks is not kept in the persistent compilation cache).
 
     Raises:
       ValueError: an unknown env or env override, or a config the stages reject.
@@ -272,6 +278,8 @@ def make_train(config: Config, mesh: Mesh | None = None) -> Trainer:
             env_steps=state.env_steps + steps_per_cycle,
             updates=updates,
         )
+        if on_cycle is not None:
+            jax.debug.callback(on_cycle, new.updates)
         return new, metrics
 
     def evaluate(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[dict[str, jax.Array], Episodes]:
