@@ -10,8 +10,9 @@
 # PARTs:
 #   replay    bench_replay's full grid                         (REPLAY_S, default 120)
 #   agent     bench_agent, every variant and batch size         (AGENT_S, 100)
-#   warmup    compiles MJX-Warp's kernels of WARMUP_TASKS, one process per task at once (WARMUP_S, 300;
-#             they are cached in ~/.cache/warp for as long as the machine lives)
+#   warmup    compiles MJX-Warp's kernels of WARMUP_TASKS, one process per task at once, none holding
+#             more GPU memory than it uses (WARMUP_S, 300; the kernels are cached in ~/.cache/warp for as
+#             long as the machine lives)
 #   envs      bench_envs: ENVS_TASKS at ENVS_BATCHES on ENVS_IMPLS (one process each; MJX-JAX at
 #             ENVS_JAX_BATCHES), FetchPush presets ENVS_PRESETS at the last size, stage profile of
 #             ENVS_PROFILE (MJX-JAX), the original on the host CPU (ENVS_ORIGINAL=1) (ENVS_S, 330)
@@ -72,7 +73,7 @@ for part in "$@"; do
     replay) timeout "${REPLAY_S:-120}" python3 -m experiments.bench_replay --out "$out" ;;
     agent) timeout "${AGENT_S:-100}" python3 -m experiments.bench_agent --out "$out" ;;
     warmup) needs_warp warmup && for t in ${WARMUP_TASKS:-FetchReach FetchPush FetchSlide FetchPickAndPlace}; do
-        timeout "${WARMUP_S:-300}" python3 -m experiments.stability --out "/tmp/warmup/$t" --tasks "$t" --episodes 4 --batch 4 \
+        XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "${WARMUP_S:-300}" python3 -m experiments.stability --out "/tmp/warmup/$t" --tasks "$t" --episodes 4 --batch 4 \
           >"/tmp/warmup-$t.log" 2>&1 & done; wait; tail -n 2 /tmp/warmup-*.log ;;
     envs) { [[ "${ENVS_IMPLS:-warp jax}" != *warp* ]] || needs_warp envs; } && timeout "${ENVS_S:-330}" \
       python3 -m experiments.bench_envs --out "$out/envs" --impls ${ENVS_IMPLS:-warp jax} \
