@@ -12,6 +12,8 @@ done ahead of time and reported apart:
   ratio (for the GPU presets: that of OpenAI baselines HER).
 * ``seeds``: E0 at the first env count with ``--seeds`` vmapped runs against
   one: median epoch time of each and their ratio (target: <= 2x for 5 seeds).
+* ``profile``: E0 and E3 (one seed, at the first env count): each stage of the
+  epoch jitted alone (``profile_stages``) and its share of the epoch's time.
 * ``to90``: E0 (one seed, at the first env count) trained epoch after epoch
   until the eval success reaches 90% (at most the preset's epochs), on each
   ``--to90-envs`` task: wall clock with and without the compile, epochs and
@@ -38,6 +40,7 @@ same config and cache measures the compile of a rerun or a resume.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import time
@@ -45,6 +48,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from phes_jax import config as cfg
@@ -276,6 +280,106 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
         results.write()
 
 
+def profile_stages(trainer: train.Trainer) -> dict[str, Any]:
+    """The stages of one epoch as jitted functions of a train state (vmapped over the runs, as ``train.batched``).
+
+    Each returns what the next would consume, so that nothing is optimized away:
+    ``rollout`` (one cycle's training episodes: policy and env steps), ``insert``
+    (the buffer add with its insertion priorities, the normalizer update on the
+    relabelled episodes), ``updates`` (the cycle's gradient steps: sample, DDPG
+    update, priority update, target updates), ``sampling`` (the same steps' sample
+    and priority update alone, with zero |TD|) and ``evaluate`` (the epoch's test
+    episodes).
+    """
+    config, agent, buffer = trainer.config, trainer.agent, trainer.buffer
+    n = config.updates_per_cycle
+
+    def rollout(state):
+        return trainer.rollout(state.agent, state.rng, config.num_envs, explore=True)[0]
+
+    def insert(state, episodes):
+        b = buffer.add(state.buffer, episodes, priority_fn=functools.partial(agent.td_error, state.agent), rng=state.rng)
+        return b, agent.update_normalizer(state.agent, buffer.relabel(episodes, state.rng))
+
+    def updates(state):
+        def step(carry, key):
+            a, b, u = carry
+            batch, idx = buffer.sample(b, key, config.batch_size, 0.5)
+            a, _, td_abs = agent.update(a, batch)
+            b = buffer.update_priorities(b, idx, td_abs)
+            if config.target_every:
+                a = jax.lax.cond((u + 1) % config.target_every == 0, agent.update_target, lambda x: x, a)
+            return (a, b, u + 1), None
+
+        return jax.lax.scan(step, (state.agent, state.buffer, state.updates), jax.random.split(state.rng, n))[0]
+
+    def sampling(state):
+        def step(b, key):
+            batch, idx = buffer.sample(b, key, config.batch_size, 0.5)
+            return buffer.update_priorities(b, idx, jnp.zeros(config.batch_size)), None
+
+        return jax.lax.scan(step, state.buffer, jax.random.split(state.rng, n))[0]
+
+    def evaluate(state):
+        return trainer.evaluate(state.agent, state.rng)[0]
+
+    vm = lambda f: jax.jit(jax.vmap(f))
+    return {"rollout": vm(rollout), "insert": vm(insert), "updates": vm(updates), "sampling": vm(sampling),
+            "evaluate": vm(evaluate)}
+
+
+def bench_profile(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
+    """Each stage's share of an E0 and an E3 epoch at the first env count, one seed (``profile_stages``)."""
+    for exp in ("E0", "E3"):
+        config = sps_config(exp, args.envs[0], base, args.sps_cycles)
+        m = compiled.get(config)
+        m.restart()
+        epoch_s, _ = m.median_epoch(args.repeats)
+        stages = profile_stages(m.trainer)
+        state = m.state
+        episodes = jax.block_until_ready(stages["rollout"](state))
+        calls = {
+            "rollout": lambda: stages["rollout"](state),
+            "insert": lambda: stages["insert"](state, episodes),
+            "updates": lambda: stages["updates"](state),
+            "sampling": lambda: stages["sampling"](state),
+            "evaluate": lambda: stages["evaluate"](state),
+        }
+        ms = {}
+        for name, call in calls.items():
+            jax.block_until_ready(call())
+            times = []
+            for _ in range(args.repeats):
+                t = time.perf_counter()
+                jax.block_until_ready(call())
+                times.append(time.perf_counter() - t)
+            ms[name] = float(np.median(times) * 1e3)
+        cycles = config.cycles_per_epoch
+        seconds = {
+            "env rollout": cycles * ms["rollout"] / 1e3,
+            "buffer insert + normalizer": cycles * ms["insert"] / 1e3,
+            "DDPG updates (without sampling)": cycles * (ms["updates"] - ms["sampling"]) / 1e3,
+            "replay sample + priority update": cycles * ms["sampling"] / 1e3,
+            "evaluation": ms["evaluate"] / 1e3,
+        }
+        seconds["rest (host, metrics, dispatch)"] = epoch_s - sum(seconds.values())
+        results.add(
+            "profile",
+            {
+                "exp": exp,
+                "env": config.env,
+                "physics": m.trainer.env.physics,
+                "num_envs": config.num_envs,
+                "updates_per_cycle": config.updates_per_cycle,
+                "cycles_per_epoch": cycles,
+                "epoch_s_median": epoch_s,
+                "stage_ms_per_call": ms,
+                "epoch_seconds": seconds,
+                "epoch_share": {k: v / epoch_s for k, v in seconds.items()},
+            },
+        )
+
+
 def plot_to90(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     """Eval success of the ``to90`` rows against env steps and against wall seconds (compile excluded)."""
     import matplotlib
@@ -315,6 +419,9 @@ def summary_table(data: dict[str, Any]) -> str:
             )
     for r in data["seeds"]:
         lines.append(f"seeds {r['seeds']}: epoch {r['epoch_s_median']:.3f} s, {r['time_ratio_vs_1_seed']:.2f}x one seed")
+    for r in data["profile"]:
+        shares = ", ".join(f"{k} {v:.0%}" for k, v in r["epoch_share"].items())
+        lines.append(f"profile {r['exp']} {r['num_envs']} envs, epoch {r['epoch_s_median']:.2f} s: {shares}")
     for r in data["to90"]:
         lines.append(
             f"to 90% {r['env']}: epoch {r['reached_epoch']}, {r['wall_s_without_compile']} s without compile, "
@@ -328,7 +435,9 @@ def main() -> None:
     p.add_argument("--small", action="store_true", help="CPU-sized check (PointReach, tiny networks)")
     p.add_argument("--out", default="experiments/results", help="folder for bench_train[<tag>].json")
     p.add_argument("--tag", default="", help="suffix of the JSON file name")
-    p.add_argument("--parts", default="sps,seeds,to90", help="comma-separated subset of sps,seeds,to90, run in that order")
+    p.add_argument(
+        "--parts", default="sps,seeds,to90", help="comma-separated subset of sps,seeds,to90,profile, run in that order"
+    )
     p.add_argument("--envs", default=None, help="env counts for sps (default 256,1024,4096; --small: 4)")
     p.add_argument("--seeds", type=int, default=5, help="vmapped seeds compared with one (default 5)")
     p.add_argument("--repeats", type=int, default=None, help="timed epochs per variant (default 3; --small: 2)")
@@ -372,8 +481,8 @@ def main() -> None:
         "targets": TARGETS,
         "args": {k: v for k, v in vars(args).items()},
     }
-    results = Results(out / f"bench_train{args.tag}.json", header)
-    runners = {"sps": bench_sps, "seeds": bench_seeds, "to90": bench_to90}
+    results = Results(out / f"bench_train{args.tag}.json", header, ("sps", "seeds", "to90", "profile"))
+    runners = {"sps": bench_sps, "seeds": bench_seeds, "to90": bench_to90, "profile": bench_profile}
     unknown = sorted(set(parts) - set(runners))
     if unknown:
         p.error(f"--parts: unknown {unknown}; choose from {sorted(runners)}")
