@@ -315,7 +315,7 @@ def profile_stages(trainer: train.Trainer) -> dict[str, Any]:
 
     def sampling(state):
         def step(b, key):
-            batch, idx = buffer.sample(b, key, config.batch_size, 0.5)
+            _, idx = buffer.sample(b, key, config.batch_size, 0.5)
             return buffer.update_priorities(b, idx, jnp.zeros(config.batch_size)), None
 
         return jax.lax.scan(step, state.buffer, jax.random.split(state.rng, n))[0]
