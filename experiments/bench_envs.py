@@ -36,6 +36,7 @@ import numpy as np
 
 import envs
 from envs.fetch import fidelity
+from experiments.fidelity import parse_overrides
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 IMPLS = ("warp", "jax")
@@ -67,16 +68,7 @@ def parse_task(spec: str) -> tuple[str, dict]:
     task, *items = spec.split("+")
     if task not in TASKS:
         raise SystemExit(f"unknown task {task!r} in {spec!r}; tasks: {TASKS}")
-    overrides = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"a task's override is key=value, got {item!r} in {spec!r}")
-        try:
-            overrides[key] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[key] = value
-    return task, overrides
+    return task, parse_overrides(items)
 
 
 def memory() -> dict:

@@ -187,7 +187,6 @@ def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) 
                 {
                     "exp": exp,
                     "env": config.env,
-                "physics": m.trainer.env.physics,
                     "physics": m.trainer.env.physics,
                     "num_envs": num_envs,
                     "updates_per_cycle": config.updates_per_cycle,
@@ -221,6 +220,7 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
             {
                 "exp": "E0",
                 "env": config.env,
+                "physics": m.trainer.env.physics,
                 "num_envs": num_envs,
                 "seeds": seeds,
                 "compile_s": m.compile_s,

@@ -38,6 +38,27 @@ def fetch_run(name: str):
     return fidelity.run_task(fetch_env(name), arrays, meta, n_random=16)
 
 
+def control_start(env):
+    """``(m, d)``: MuJoCo C data at the start of ``env``'s first recorded free-space run, with its first
+    action applied to the mocap (what one control step of the env steps from)."""
+    import mujoco
+    import numpy as np
+
+    from envs.fetch import fidelity
+    from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA
+
+    arrays, meta = reference()
+    p, name = fidelity.PREFIX[env.name], fidelity.sequences(arrays, env.name)[0]
+    m = env.fm.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = fidelity.map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
+    mujoco.mj_forward(m, d)
+    a = np.clip(arrays[f"{p}/{name}/actions"][0], -1.0, 1.0)
+    d.mocap_pos[0] = d.xpos[env.fm.gripper_body] + a[:3] * MAX_POS_DELTA
+    d.mocap_quat[0] = d.xquat[env.fm.gripper_body] + GRIPPER_QUAT
+    return m, d
+
+
 @pytest.fixture(params=FETCH_TASKS)
 def task(request):
     return request.param

@@ -4,26 +4,15 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-from conftest import fetch_env, reference
+from conftest import control_start, fetch_env
 from mujoco import mjx
 
-from envs.fetch import fidelity, physics
-from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA
+from envs.fetch import physics
 
 
 def _start(task: str):
-    """The first recorded free-space run's start, with its first action applied to the mocap."""
     env = fetch_env(task)
-    arrays, meta = reference()
-    p, name = fidelity.PREFIX[task], fidelity.sequences(arrays, task)[0]
-    m = env.fm.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = fidelity.map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
-    mujoco.mj_forward(m, d)
-    a = np.clip(arrays[f"{p}/{name}/actions"][0], -1.0, 1.0)
-    d.mocap_pos[0] = d.xpos[env.fm.gripper_body] + a[:3] * MAX_POS_DELTA
-    d.mocap_quat[0] = d.xquat[env.fm.gripper_body] + GRIPPER_QUAT
-    return env, m, d
+    return (env, *control_start(env))
 
 
 def _run(step, mx, dx, n):

@@ -13,12 +13,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import FETCH_TASKS, reference
+from conftest import FETCH_TASKS, control_start, reference
 
 import envs
 from envs.base import ConfigError
 from envs.fetch import fidelity, model, physics
-from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA
 
 pytestmark = pytest.mark.warp
 WORLDS = 64
@@ -67,15 +66,7 @@ def test_bad_choices_are_clear_errors(monkeypatch):
 def test_one_control_step_is_mj_step(task):
     """20 substeps of MJX-Warp in float32 against MuJoCo C from the same state and controls."""
     env = warp_env(task)
-    arrays, meta = reference()
-    p, name = fidelity.PREFIX[task], fidelity.sequences(arrays, task)[0]
-    m = env.fm.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = fidelity.map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
-    mujoco.mj_forward(m, d)
-    a = np.clip(arrays[f"{p}/{name}/actions"][0], -1.0, 1.0)
-    d.mocap_pos[0] = d.xpos[env.fm.gripper_body] + a[:3] * MAX_POS_DELTA
-    d.mocap_quat[0] = d.xquat[env.fm.gripper_body] + GRIPPER_QUAT
+    m, d = control_start(env)
     mx, dx = physics.place(m, d, "warp", worlds=1)
     n = env.config.n_substeps
     ours = jax.jit(lambda x: jax.lax.fori_loop(0, n, lambda _, y: physics.substep(mx, y), x))(dx)
