@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 SHARED ?= ../shared
 
-.PHONY: install test test-fidelity test-quick run bench reference reference-venv fidelity ablation ablation-report gpu-bundle
+.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv fidelity ablation ablation-report gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -14,19 +14,25 @@ $(BIN)/python:
 install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[test,warp]"
 
-test: install
+# the side environment too: tests/test_evaluate.py plays the original envs in it
+test: install reference-venv
 	$(BIN)/python -m pytest -q
 
 test-fidelity: install
 	$(BIN)/python -m pytest -q -m mjx_replay tests/test_fetch_env.py
 
-test-quick: install
+test-quick: install reference-venv
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
 # FetchReach on MJX-Warp: on a 2-core CPU an epoch of the CPU default compiles in ~15 s and runs in ~80 s
 # (on MJX-JAX: minutes, and over 10 minutes), so its 6 epochs fit in 10 minutes; on a GPU, the full preset.
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
+
+# A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME
+evaluate: install reference-venv
+	@test -n "$(RUN)" || { echo "make evaluate RUN=runs/NAME (a phes_jax.run run folder)"; exit 2; }
+	$(BIN)/python -m phes_jax.evaluate $(RUN) --original-python $(REF_VENV)/bin/python $(EVALUATE_ARGS)
 
 # Side environment with the original gymnasium-robotics 1.4.2 (needs mujoco <= 3.11).
 $(REF_VENV)/bin/python:

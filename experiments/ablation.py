@@ -21,6 +21,12 @@ resumed. After a run its ``metrics.jsonl``, ``metrics.csv``, ``config.json``
 and ``summary.json`` are copied to the results folder (checkpoints, buffers and
 TensorBoard files stay in the run folder); for an attention network the
 attention weights of its last checkpoint too (``experiments.attention_plot``).
+A main experiment on a Fetch task is then played on the original
+gymnasium-robotics envs (``phes_jax.evaluate``, ``--transfer-episodes`` per seed,
+with ``--original-python``, the side environment of ``make reference-venv``) and
+its ``transfer.json`` lands beside the rest; a done pair that lacks one gets it
+from its run folder. ``--no-transfer`` leaves the transfer out (the report then
+lists it as not run).
 
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
@@ -41,8 +47,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import envs
+from envs.fetch import TASKS as FETCH_TASKS
 from phes_jax import config as cfg
-from phes_jax import run, runlog
+from phes_jax import evaluate, run, runfolder, runlog
 
 PROG = "experiments.ablation"
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,6 +60,7 @@ MAIN = "main"
 CONTROL = "control"
 RESULT_FILES = (runlog.JSONL, runlog.CSV, run.CONFIG_FILE, run.SUMMARY_FILE)  # summary last: it marks a pair done
 ATTENTION_FILE = "attention.json"
+TRANSFER_FILE = evaluate.RESULT_FILE
 # OpenAI baselines HER, per MPI worker (DESIGN 6; experiments/presets/baselines.json is 19 workers)
 ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
@@ -355,11 +363,42 @@ def copy_results(job: Job, runs_dir: Path, results_dir: Path) -> Path:
     return target
 
 
-def execute(job: Job, runs_dir: Path, results_dir: Path, resume: bool, python: str = sys.executable) -> int:
-    """Runs one job, copies its results and, for an attention network, its attention weights.
+@dataclasses.dataclass(frozen=True)
+class Transfer:
+    """How main experiments on Fetch tasks are played on the original envs after training.
+
+    Attributes:
+      python: the side environment's python (gymnasium-robotics 1.4.2).
+      episodes: episodes per seed.
+    """
+
+    python: str
+    episodes: int
+
+
+def transfers(job: Job) -> bool:
+    """Whether the job's policies are played on the original envs: main experiments on Fetch tasks."""
+    return job.group == MAIN and job.task in FETCH_TASKS
+
+
+def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfer, python: str) -> int:
+    """``phes_jax.evaluate`` of the job's run folder, written to its results folder; returns its exit status."""
+    command = [
+        python, "-m", "phes_jax.evaluate", str(job.folder(runs_dir)), "--out", str(job.folder(results_dir) / TRANSFER_FILE),
+        "--original-python", transfer.python, "--episodes", str(transfer.episodes),
+    ]  # fmt: skip
+    print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
+    return subprocess.run(command).returncode
+
+
+def execute(
+    job: Job, runs_dir: Path, results_dir: Path, resume: bool, transfer: Transfer | None, python: str = sys.executable
+) -> int:
+    """Runs one job, copies its results and, for an attention network, its attention weights, then plays its
+    policies on the original envs (``transfer``, for the jobs that ``transfers``; None: not).
 
     Returns:
-      The exit status of ``phes_jax.run`` (or of the attention extraction, if that failed).
+      The exit status of ``phes_jax.run`` (or of the first later step that failed).
     """
     out = job.folder(runs_dir)
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
@@ -375,6 +414,8 @@ def execute(job: Job, runs_dir: Path, results_dir: Path, resume: bool, python: s
         ]  # fmt: skip
         print(f"{PROG}: {job.task} {job.name}: {shlex.join(attention)}", flush=True)
         status = subprocess.run(attention).returncode
+    if status == 0 and transfer is not None and transfers(job):
+        status = play_transfer(job, runs_dir, results_dir, transfer, python)
     return status
 
 
@@ -393,6 +434,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs-dir", default=str(RUNS), help=f"run folders (default: {RUNS})")
     p.add_argument("--results-dir", default=str(RESULTS), help=f"copied results (default: {RESULTS.relative_to(ROOT)})")
     p.add_argument(
+        "--original-python",
+        default=evaluate.DEFAULT_ORIGINAL_PYTHON,
+        help="python of the side environment with gymnasium-robotics 1.4.2 (make reference-venv), which plays the "
+        f"main experiments' policies on the original envs (default: {evaluate.DEFAULT_ORIGINAL_PYTHON})",
+    )
+    p.add_argument(
+        "--transfer-episodes",
+        type=runfolder.number(int, 1),
+        default=100,
+        metavar="N",
+        help="episodes per seed on the original envs (default: 100)",
+    )
+    p.add_argument("--no-transfer", action="store_true", help="do not play the policies on the original envs")
+    p.add_argument(
         "--dry-run", action="store_true", help="list the selected pairs, their state and command; run nothing"
     )
     return p
@@ -408,6 +463,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for job in selected:
             check(job)
         states = [state(job, runs_dir, results_dir) for job in selected]
+        transfer = None if args.no_transfer else Transfer(args.original_python, args.transfer_episodes)
+        if transfer and not args.dry_run and any(map(transfers, selected)) and not Path(transfer.python).is_file():
+            raise cfg.ConfigError(
+                f"--original-python {transfer.python} does not exist: make reference-venv builds the side "
+                "environment that plays the main experiments on the original envs (or pass --no-transfer)"
+            )
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
@@ -422,10 +483,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     failed = [f"{job.task} {job.name} (stale)" for job, (where, _) in zip(selected, states) if where == STALE]
     for job, (where, _) in zip(selected, states):
+        status = 0
         if where in (TODO, RESUME):
-            status = execute(job, runs_dir, results_dir, resume=where == RESUME)
-            if status != 0:
-                failed.append(f"{job.task} {job.name} (exit status {status})")
+            status = execute(job, runs_dir, results_dir, resume=where == RESUME, transfer=transfer)
+        elif where == DONE and transfer is not None and transfers(job):
+            if not (job.folder(results_dir) / TRANSFER_FILE).is_file():
+                if (job.folder(runs_dir) / runfolder.CHECKPOINTS).is_dir():
+                    status = play_transfer(job, runs_dir, results_dir, transfer, sys.executable)
+                else:
+                    failed.append(f"{job.task} {job.name} (no {TRANSFER_FILE}, and no run folder to play it from: "
+                                  "delete its results to rerun the pair)")
+        if status != 0:
+            failed.append(f"{job.task} {job.name} (exit status {status})")
     if failed:
         print(f"{PROG}: not done: {', '.join(failed)}", file=sys.stderr)
         return 1

@@ -32,7 +32,6 @@ that the script runs and say nothing about speed.)
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import re
 from pathlib import Path

@@ -3,7 +3,7 @@
     python -m experiments.report [--results-dir experiments/results/ablation] [--grid experiments/ablation.json]
 
 Reads, for every ``RESULTS/<task>/<name>/``, ``metrics.jsonl``, ``summary.json``
-and ``config.json`` (and ``attention.json`` where present), as
+and ``config.json`` (and ``attention.json`` and ``transfer.json`` where present), as
 ``experiments.ablation`` copies them; no GPU, run folder or checkpoint is
 needed, and a partial grid is reported as far as it goes, the pairs of the grid
 without results listed as not run. Statistics over seeds come from rliable:
@@ -36,7 +36,7 @@ from rliable import metrics  # noqa: E402
 from experiments import ablation, attention_plot  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
 from phes_jax import report as run_report  # noqa: E402
-from phes_jax import run, runlog  # noqa: E402
+from phes_jax import evaluate, run, runlog  # noqa: E402
 
 PROG = "experiments.report"
 REPORT = "REPORT.md"
@@ -89,6 +89,7 @@ class Run:
       summary: ``summary.json``.
       config: ``config.json``.
       attention: ``attention.json``, or None.
+      transfer: ``transfer.json`` (``phes_jax.evaluate``: the policies on MJX and on the original), or None.
     """
 
     task: str
@@ -97,6 +98,7 @@ class Run:
     summary: dict[str, Any]
     config: dict[str, Any]
     attention: dict[str, Any] | None
+    transfer: dict[str, Any] | None = None
 
     def curve(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(epochs [E], env steps per seed [E], values [E, seeds])`` of ``key``."""
@@ -118,7 +120,7 @@ def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
     runs = {}
     for summary in sorted(Path(results_dir).glob(f"*/*/{run.SUMMARY_FILE}")):
         folder = summary.parent
-        attention = folder / ablation.ATTENTION_FILE
+        attention, transfer = folder / ablation.ATTENTION_FILE, folder / ablation.TRANSFER_FILE
         runs[(folder.parent.name, folder.name)] = Run(
             task=folder.parent.name,
             name=folder.name,
@@ -126,6 +128,7 @@ def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
             summary=json.loads(summary.read_text()),
             config=json.loads((folder / run.CONFIG_FILE).read_text()),
             attention=json.loads(attention.read_text()) if attention.is_file() else None,
+            transfer=json.loads(transfer.read_text()) if transfer.is_file() else None,
         )
     return runs
 
@@ -537,6 +540,48 @@ def generalization_section(ctx: Context) -> str:
     return "\n\n".join(parts) if tasks else parts[0] + "\n\nNo generalization run has results yet."
 
 
+def transfer_section(ctx: Context) -> str:
+    """The main experiments' final policies on MJX and on the original gymnasium-robotics envs, per task."""
+    head = (
+        "## The policies on the original environments\n\n"
+        "Each seed's final policy played deterministically on its MJX env and on gymnasium-robotics' "
+        f"`Fetch*-{evaluate.ORIGINAL_VERSION}` (MuJoCo C), the same episodes per seed on both "
+        "(`python -m phes_jax.evaluate`); success is the last step within the task's threshold on both."
+    )
+    rows, facts, missing = [], [], []
+    for task in ctx.grid.task_names:
+        for name in ctx.grid.experiments:
+            r = ctx.get(task, name)
+            if r is None or task not in ablation.FETCH_TASKS:
+                continue
+            t = r.transfer
+            if t is None or not all(b in t for b in evaluate.BACKENDS):
+                missing.append(f"{task} {name}")
+                continue
+            mjx, original = (np.asarray(t[b]["success"]) for b in evaluate.BACKENDS)
+            losing = int(np.sum(original < (1 - evaluate.LOSS_FLAG) * mjx))
+            rows.append([
+                task, name, str(t["epoch"]), str(t["episodes"]), str(iqm(mjx, ctx.reps, ctx.seed)),
+                str(iqm(original, ctx.reps, ctx.seed)), str(iqm(original - mjx, ctx.reps, ctx.seed)),
+                f"{losing} of {len(mjx)}", t["mjx"]["physics"],
+            ])  # fmt: skip
+            if original.mean() < (1 - evaluate.LOSS_FLAG) * mjx.mean():
+                facts.append(
+                    f"{task} {name} loses more than a fifth of its success on the original: mean over seeds "
+                    f"{mjx.mean():.3f} on MJX, {original.mean():.3f} on the original. This is a difference between "
+                    "the environments, not between the experiments."
+                )
+    header = [
+        "task", "run", "epoch", "episodes per seed", "MJX success IQM [95% CI]", "original success IQM [95% CI]",
+        "change per seed (original - MJX) IQM", "seeds losing > 1/5", "MJX physics",
+    ]  # fmt: skip
+    parts = [head, _table(header, rows) if rows else "No main experiment has been played on the original yet."]
+    parts += [f"- {fact}" for fact in facts]
+    if missing:
+        parts.append(f"- Not played on the original yet: {', '.join(missing)}.")
+    return "\n\n".join(parts)
+
+
 def attention_section(ctx: Context) -> str:
     """The attention figures of the runs whose attention weights are committed."""
     parts = ["## Attention (E2/E3 actors)"]
@@ -604,6 +649,7 @@ def build(results_dir: Path, grid: ablation.Grid, reps: int = 2000, seed: int = 
         controls_section(ctx),
         baselines_section(ctx),
         generalization_section(ctx),
+        transfer_section(ctx),
         attention_section(ctx),
         missing_section(ctx),
         conclusion(previous),

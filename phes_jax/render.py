@@ -30,7 +30,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo is imported: render w
 import argparse  # noqa: E402
 import copy  # noqa: E402
 import dataclasses  # noqa: E402
-import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -46,14 +45,11 @@ from flax import struct  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
-from envs.fetch import TASKS  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
-from phes_jax import ddpg, run, train  # noqa: E402
-from phes_jax.checkpoint import Checkpoints, saved_epochs  # noqa: E402
+from phes_jax import ddpg, run, runfolder, train  # noqa: E402
 
 PROG = "phes_jax.render"
 MARKER_SITE = "target0"
-CHECKPOINTS = "checkpoints"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +97,7 @@ class Plan:
     Attributes:
       config: the run's saved config.
       trainer: ``train.make_train(config)``.
-      checkpoints: the run's checkpoint folder.
+      folder: the run folder.
       epoch: the checkpoint drawn (epochs done).
       run: the chosen run's index on the vmapped runs axis (``point * seeds + seed index``).
       label: its sweep point (``""`` without a sweep).
@@ -110,28 +106,11 @@ class Plan:
 
     config: cfg.Config
     trainer: train.Trainer
-    checkpoints: Path
+    folder: Path
     epoch: int
     run: int
     label: str
     out: Path
-
-
-def _number(kind: type, minimum: float | None = None, even: bool = False) -> Callable[[str], float]:
-    """An argparse ``type`` reading a finite ``kind`` (int or float) of at least ``minimum`` (and even, if asked)."""
-    need = {(int, False): "an integer", (int, True): "an even integer", (float, False): "a number"}[kind, even]
-    need += f" >= {minimum:g}" if minimum is not None else ""
-
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
-        if not math.isfinite(value) or (minimum is not None and value < minimum) or (even and value % 2):
-            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}")
-        return value
-
-    return parse
 
 
 def _point(text: str) -> tuple[float, float, float]:
@@ -155,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
     p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write (overwritten if it exists)")
-    p.add_argument("--episodes", type=_number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
+    p.add_argument("--episodes", type=runfolder.number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
     for flag, metavar, minimum, default, meaning in (
         ("--seed-index", "I", 0, 0, "which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)"),
         (
@@ -169,32 +148,32 @@ def build_parser() -> argparse.ArgumentParser:
         ("--epoch", "E", 1, None, "the checkpoint to draw, by epochs done (default: the latest)"),
         ("--seed", "S", 0, 0, "PRNG seed of the episodes' resets (initial states and goals) (default: 0)"),
     ):
-        p.add_argument(flag, type=_number(int, minimum), default=default, metavar=metavar, help=meaning)
+        p.add_argument(flag, type=runfolder.number(int, minimum), default=default, metavar=metavar, help=meaning)
     for flag, default in (("--width", 640), ("--height", 480)):
-        size = _number(int, 16, even=True)
+        size = runfolder.number(int, 16, even=True)
         p.add_argument(flag, type=size, default=default, help=f"frame {flag[2:]}, pixels (default: {default})")
     p.add_argument(
         "--fps",
-        type=_number(float, 1e-3),
+        type=runfolder.number(float, 1e-3),
         default=None,
         help="frames per second of the video (default: real time, 1 / the env step: 25 for Fetch)",
     )
     cam = DEFAULT_CAMERA
     p.add_argument(
         "--azimuth",
-        type=_number(float),
+        type=runfolder.number(float),
         default=cam.azimuth,
         help=f"camera heading, degrees (default: {cam.azimuth:g})",
     )
     p.add_argument(
         "--elevation",
-        type=_number(float),
+        type=runfolder.number(float),
         default=cam.elevation,
         help=f"camera pitch, degrees, negative looks down (default: {cam.elevation:g})",
     )
     p.add_argument(
         "--distance",
-        type=_number(float, 1e-3),
+        type=runfolder.number(float, 1e-3),
         default=cam.distance,
         help=f"camera distance from --lookat, metres (default: {cam.distance:g})",
     )
@@ -217,20 +196,7 @@ def prepare(args: argparse.Namespace) -> Plan:
       ValueError: (``ConfigError`` and the stages' own config errors) the first bad input.
     """
     folder = Path(args.run)
-    if not folder.is_dir():
-        raise cfg.ConfigError(f"no run folder {folder}")
-    saved = folder / run.CONFIG_FILE
-    if not saved.is_file():
-        raise cfg.ConfigError(f"{folder} holds no {run.CONFIG_FILE}: it is no phes_jax.run run folder")
-    try:
-        config = cfg.from_dict(json.loads(saved.read_text()))
-    except json.JSONDecodeError as e:
-        raise cfg.ConfigError(f"{saved} is not valid JSON: {e}") from e
-    if config.env not in TASKS:
-        raise cfg.ConfigError(
-            f"{folder} is a {config.env} run: {config.env} has no MuJoCo model to render; "
-            f"rendering draws the Fetch tasks ({', '.join(TASKS)})"
-        )
+    config = runfolder.read_config(folder, "rendering draws")
     labels = [label for label, _ in cfg.point_hparams(config)]
     if args.seed_index >= config.seeds:
         raise cfg.ConfigError(
@@ -242,14 +208,7 @@ def prepare(args: argparse.Namespace) -> Plan:
         raise cfg.ConfigError(
             f"--point {args.point} is out of range: the run has {len(labels)} sweep point(s) ({grid})"
         )
-    epochs = saved_epochs(folder / CHECKPOINTS)
-    if not epochs:
-        raise cfg.ConfigError(
-            f"{folder} holds no checkpoint yet (phes_jax.run saves one every checkpoint_every epochs and at the end)"
-        )
-    epoch = epochs[-1] if args.epoch is None else args.epoch
-    if epoch not in epochs:
-        raise cfg.ConfigError(f"--epoch {epoch}: {folder} holds checkpoints of epochs {epochs} only")
+    epoch = runfolder.choose_epoch(folder, args.epoch)
     out = Path(args.out)
     if out.suffix.lower() != ".mp4":
         raise cfg.ConfigError(f"--out {out}: the video is written as mp4; name a .mp4 file")
@@ -258,7 +217,7 @@ def prepare(args: argparse.Namespace) -> Plan:
     return Plan(
         config=config,
         trainer=trainer,
-        checkpoints=folder / CHECKPOINTS,
+        folder=folder,
         epoch=epoch,
         run=args.point * config.seeds + args.seed_index,
         label=labels[args.point],
@@ -268,12 +227,7 @@ def prepare(args: argparse.Namespace) -> Plan:
 
 def restore_policy(plan: Plan) -> ddpg.AgentState:
     """The chosen run's agent at the chosen checkpoint (of the train state, only the agent is read)."""
-    abstract = train.abstract_state(plan.trainer)
-    checkpoints = Checkpoints(plan.checkpoints)
-    try:
-        agents = checkpoints.restore_fields(plan.epoch, {"agent": abstract.agent}, jax.devices()[0])["agent"]
-    finally:
-        checkpoints.close()
+    agents = runfolder.restore_agents(plan.trainer, plan.folder, plan.epoch)
     return jax.tree.map(lambda x: x[plan.run], agents)
 
 

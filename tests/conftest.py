@@ -59,6 +59,35 @@ def control_start(env):
     return m, d
 
 
+def tiny(env: str, **top):
+    """The CPU default of E0 on ``env``, shrunk; ``top`` overrides top-level keys."""
+    from phes_jax import config as cfg
+
+    data = cfg.merge(cfg.load_preset("E0"), cfg.load_preset(cfg.CPU_PRESET))
+    data = cfg.merge(data, {"env": env, "num_envs": 2, "batch_size": 32, "replay": {"capacity": 1000}, **top})
+    return cfg.from_dict(cfg.set_key(data, "network.hidden", 8))
+
+
+def write_run(folder, config, epochs=()):
+    """A run folder as ``phes_jax.run`` leaves it: ``config.json`` and a checkpoint of the fresh state per epoch;
+    returns that state (None without epochs)."""
+    from phes_jax import config as cfg
+    from phes_jax import run, runfolder, train
+    from phes_jax.checkpoint import Checkpoints
+
+    folder.mkdir(parents=True)
+    (folder / run.CONFIG_FILE).write_text(cfg.dumps(config))
+    if not epochs:
+        return None
+    init, _ = train.batched(train.make_train(config))
+    state = init(train.run_keys(config), cfg.batched_hparams(config))
+    checkpoints = Checkpoints(folder / runfolder.CHECKPOINTS)
+    for epoch in epochs:
+        checkpoints.save(epoch, state, {"wall_s": 0.0, "epoch": epoch, "compile_s": 0.0})
+    checkpoints.close()
+    return state
+
+
 @pytest.fixture(params=FETCH_TASKS)
 def task(request):
     return request.param

@@ -3,6 +3,7 @@
 import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -201,6 +202,61 @@ def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
 # ---------------------------------------------------------------- the generalization option
 
 
+def test_main_fetch_experiments_are_played_on_the_original_after_training(tmp_path, monkeypatch, capsys):
+    grid_file = tmp_path / "grid.json"
+    grid_file.write_text(json.dumps({
+        "seeds": 2, "experiments": ["E0", "E2"], "tasks": {"FetchReach": TINY, "PointReach": TINY},
+        "controls": {"E1-alpha0": {"exp": "E1", "set": {"replay.alpha": 0.0}, "tasks": {"FetchReach": {}}}},
+    }))  # fmt: skip
+    grid = ablation.load_grid(grid_file)
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    python = tmp_path / "ref-python"
+    python.write_text("")
+    argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir)]
+    argv += ["--original-python", str(python), "--transfer-episodes", "7"]
+    commands = []
+
+    def fake_run(command, **kwargs):
+        """Records the command; a phes_jax.run leaves the files copy_results reads (and a checkpoint folder)."""
+        commands.append(command)
+        if command[2] == "phes_jax.run":
+            out = Path(command[command.index("--out") + 1])
+            job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
+            write_results(job, out)
+            (out / runlog.CSV).write_text("")
+            (out / "checkpoints").mkdir()
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(ablation.subprocess, "run", fake_run)
+    reach_e2 = next(j for j in ablation.jobs(grid) if (j.task, j.name) == ("FetchReach", "E2"))
+    write_results(reach_e2, reach_e2.folder(results_dir))  # done before, without a transfer and its run folder
+    assert ablation.main(argv) == 1
+    assert "FetchReach E2 (no transfer.json, and no run folder to play it from" in capsys.readouterr().err
+    plays = [c for c in commands if c[2] == "phes_jax.evaluate"]
+    assert len(plays) == 1  # FetchReach E0 only: not PointReach, not the control, not the done E2 without a run
+    play = plays[0]
+    assert play[3] == str(runs_dir / "FetchReach" / "E0")
+    assert play[play.index("--out") + 1] == str(results_dir / "FetchReach" / "E0" / ablation.TRANSFER_FILE)
+    assert play[play.index("--original-python") + 1] == str(python)
+    assert play[play.index("--episodes") + 1] == "7"
+    trained = [c[c.index("--env") + 1] + " " + c[c.index("--exp") + 1] for c in commands if c[2] == "phes_jax.run"]
+    assert sorted(trained) == ["FetchReach E0", "FetchReach E1", "PointReach E0", "PointReach E2"]
+
+    # a done pair whose run folder is still there gets its transfer without training again
+    commands.clear()
+    shutil.rmtree(results_dir / "FetchReach" / "E2")
+    write_results(reach_e2, reach_e2.folder(results_dir))
+    (reach_e2.folder(runs_dir) / "checkpoints").mkdir(parents=True)
+    assert ablation.main([*argv, "--tasks", "FetchReach", "--exps", "E2"]) == 0
+    assert [c[2] for c in commands] == ["phes_jax.evaluate"]
+    # without the side environment the grid stops before running anything, unless told to leave transfers out
+    commands.clear()
+    missing = [*argv[:-4], "--original-python", str(tmp_path / "nowhere")]
+    assert ablation.main([*missing, "--tasks", "FetchReach"]) == 2
+    assert "does not exist: make reference-venv" in capsys.readouterr().err and not commands
+    assert ablation.main([*missing, "--tasks", "PointReach"]) == 0  # nothing to transfer there
+
+
 @pytest.mark.parametrize(
     "box, message",
     [
@@ -314,6 +370,11 @@ STEPS_PER_EPOCH = 128_000
 E0_FINAL = [0.2, 0.0, 0.4, 0.2, 0.2]  # IQM 0.2
 E1_FINAL = [0.6, 1.0, 0.4, 0.6, 0.4]  # IQM 0.533: sorted (0.4, 0.4, 0.6, 0.6, 1.0), the middle three
 REPS = 1000
+# final policies on MJX and on the original, per seed: E0 keeps its success, E1 loses more than a fifth
+TRANSFERS = {
+    "E0": ([0.9, 0.8, 0.9, 1.0, 0.9], [0.9, 0.8, 0.8, 1.0, 0.9]),
+    "E1": ([1.0, 1.0, 0.9, 1.0, 1.0], [0.5, 0.6, 0.9, 0.7, 0.6]),  # change per seed (-.5 -.4 0 -.3 -.4): IQM -0.367
+}
 
 
 def fabricate(results_dir, grid, task, name, finals, *, config_change=None, heldout=None):
@@ -376,6 +437,12 @@ def fabricated(tmp_path_factory):
     held = ramp([0.2, 0.4, 0.4, 0.6, 0.2], [0.1, 0.2, 0.3])  # drop per seed (0.6, 0.6, 0.4, 0.4, 0.6): IQM 0.533
     fabricate(results, grid, "FetchPush", "gen-E0", train_region, heldout=held)
     fabricate(results, grid, "FetchPush", "gen-E2", train_region, heldout=ramp([1.0] * 5, [0.5, 0.6, 0.7]))
+    for name, (mjx, original) in TRANSFERS.items():
+        (results / "FetchPush" / name / ablation.TRANSFER_FILE).write_text(json.dumps({
+            "env": "FetchPush", "epoch": 4, "episodes": 100, "seed": 0, "runs": [f"seed {i}" for i in range(5)],
+            "mjx": {"success": mjx, "mean": float(np.mean(mjx)), "physics": "mjx-warp"},
+            "gymnasium": {"success": original, "mean": float(np.mean(original)), "env_id": "FetchPush-v4"},
+        }))  # fmt: skip
     previous = results / ablation_report.REPORT
     previous.write_text(
         f"old text\n{ablation_report.CONCLUSION_START}\nThe human wrote this.\n{ablation_report.CONCLUSION_END}\n"
@@ -442,6 +509,21 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
     assert figures == ["baselines_vs_published.png", "curves_FetchPush.png", "probability_of_improvement.png"]
     for name in figures:
         assert f"]({name})" in text
+
+
+def test_report_transfer_table_and_findings(fabricated):
+    _, text = fabricated
+    section = text.split("## The policies on the original environments", 1)[1].split("\n## ", 1)[0]
+    rows = [line.split(" | ") for line in section.splitlines() if line.startswith("| FetchPush |")]
+    e0, e1 = (next(r for r in rows if r[1] == name) for name in ("E0", "E1"))
+    assert e0[2:4] == ["4", "100"] and e0[7:] == ["0 of 5", "mjx-warp |"]
+    assert e1[4].startswith("1.000 [") and e1[5].startswith(f"{middle_three_mean(np.array(TRANSFERS['E1'][1])):.3f} [")
+    low, high, _ = exact_bootstrap_interval([-0.5, -0.4, 0.0, -0.3, -0.4], middle_three_mean)
+    assert e1[6] == f"-0.367 [{low:.3f}, {high:.3f}]" and e1[7] == "4 of 5"
+    assert "FetchPush E1 loses more than a fifth of its success on the original: mean over seeds 0.980 on MJX, " \
+           "0.660 on the original." in section  # fmt: skip
+    assert "FetchPush E0 loses" not in section
+    assert "Not played on the original yet: FetchPush E2." in section
 
 
 def test_report_of_no_results_lists_every_pair_as_not_run(tmp_path):

@@ -9,34 +9,10 @@ import jax
 import numpy as np
 import pytest
 
-from phes_jax import config as cfg
-from phes_jax import render, run, train
-from phes_jax.checkpoint import Checkpoints
-from tests.conftest import fetch_env
+from phes_jax import render, run
+from tests.conftest import fetch_env, tiny, write_run
 
 GAMMAS = (0.9, 0.95)
-
-
-def tiny(env: str, **top) -> cfg.Config:
-    """The CPU default of E0 on ``env``, shrunk; ``top`` overrides top-level keys."""
-    data = cfg.merge(cfg.load_preset("E0"), cfg.load_preset(cfg.CPU_PRESET))
-    data = cfg.merge(data, {"env": env, "num_envs": 2, "batch_size": 32, "replay": {"capacity": 1000}, **top})
-    return cfg.from_dict(cfg.set_key(data, "network.hidden", 8))
-
-
-def write_run(folder, config: cfg.Config, epochs=()):
-    """A run folder as ``phes_jax.run`` leaves it: ``config.json`` and a checkpoint of the fresh state per epoch."""
-    folder.mkdir(parents=True)
-    (folder / run.CONFIG_FILE).write_text(cfg.dumps(config))
-    if not epochs:
-        return None
-    init, _ = train.batched(train.make_train(config))
-    state = init(train.run_keys(config), cfg.batched_hparams(config))
-    checkpoints = Checkpoints(folder / render.CHECKPOINTS)
-    for epoch in epochs:
-        checkpoints.save(epoch, state, {"wall_s": 0.0, "epoch": epoch, "compile_s": 0.0})
-    checkpoints.close()
-    return state
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +44,7 @@ def no_rollout(monkeypatch):
     [
         ("missing", [], r"no run folder .*missing"),
         ("empty", [], r"holds no config\.json"),
-        ("point", [], r"PointReach run: PointReach has no MuJoCo model to render"),
+        ("point", [], r"PointReach run: PointReach has no MuJoCo model; rendering draws the Fetch tasks"),
         ("no_checkpoint", [], r"holds no checkpoint yet"),
         ("sweep", ["--seed-index", "2"], r"--seed-index 2 is out of range: the run has 2 seeds \(0 \.\.\. 1\)"),
         ("sweep", ["--point", "2"], r"--point 2 is out of range: .*0: ddpg\.gamma=0\.9; 1: ddpg\.gamma=0\.95"),

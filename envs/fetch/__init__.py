@@ -1,5 +1,5 @@
 """MJX reimplementations of the gymnasium-robotics Fetch tasks (registered on import)."""
 
-from envs.fetch.env import TASKS, FetchConfig, FetchEnv
+from envs.fetch.env import PHYSICS_FIELDS, TASKS, FetchConfig, FetchEnv
 
-__all__ = ["TASKS", "FetchConfig", "FetchEnv"]
+__all__ = ["PHYSICS_FIELDS", "TASKS", "FetchConfig", "FetchEnv"]

@@ -188,6 +188,22 @@ TASKS: dict[str, FetchConfig] = {
         xml="pick_and_place.xml", has_object=True, block_gripper=False, gripper_extra_height=0.2, target_in_the_air=True
     ),
 }
+# The FetchConfig fields that set how the physics computes, not what the task is: a run that overrides only
+# these (and ``goal_box``, which restricts training goals) plays the original's task.
+PHYSICS_FIELDS = (
+    "n_substeps",
+    "timestep",
+    "iterations",
+    "ls_iterations",
+    "cone",
+    "floor_contact",
+    "puck",
+    "puck_sides",
+    "max_qvel",
+    "matmul_precision",
+    "impl",
+    "worlds",
+)
 TOLERANCE = {"FetchReach": 0.05, "FetchPush": 0.07, "FetchSlide": 0.20, "FetchPickAndPlace": 0.07}
 
 

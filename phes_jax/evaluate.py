@@ -1,0 +1,432 @@
+"""``python -m phes_jax.evaluate``: a trained run's policies on MJX and on the original Fetch environments.
+
+    python -m phes_jax.evaluate runs/NAME [--backend mjx gymnasium] [--episodes 100] [--epoch E] \\
+        [--seed 0] [--original-python .venv-ref/bin/python] [--workers N] [--out FILE]
+
+Every run of the folder (each seed, each sweep point) plays ``--episodes``
+deterministic episodes (no exploration noise) with its agent of the chosen
+checkpoint, on each backend:
+
+* ``mjx``: the run's own MJX env (the trainer's evaluation episodes, as
+  ``eval/success`` counts them), all runs in one jitted rollout;
+* ``gymnasium``: gymnasium-robotics 1.4.2's ``Fetch*-v4`` (MuJoCo C on the CPU),
+  in the side environment of ``make reference-venv``. Episode ``i`` of every run
+  starts from ``reset(seed=--seed + i)``; ``--workers`` processes
+  (``phes_jax/gym_worker.py``) step the envs while this process runs the
+  policies, all runs and episodes as one batch per step.
+
+An episode succeeds when its last step ends within the task's
+``distance_threshold`` of the goal: the original's own ``info["is_success"]``,
+the same test as ``eval/success``. The result is written to ``transfer.json``
+in the run folder (or ``--out``), one section per backend, each kept while the
+checkpoint, episodes and seed stay those of the call; the table printed last
+gives each run's success on both and flags every run that loses more than a
+fifth of its MJX success on the original.
+
+Runs whose env config changes the task (anything but the physics options of
+``envs.fetch.PHYSICS_FIELDS``) or trains on part of the goal range
+(``goal_box``) are refused: the original plays its own task. Bad input prints
+one line on stderr and exits with status 2 before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from envs.fetch import PHYSICS_FIELDS
+from phes_jax import config as cfg
+from phes_jax import ddpg, gym_worker, run, runfolder, train
+
+PROG = "phes_jax.evaluate"
+BACKENDS = ("mjx", "gymnasium")
+RESULT_FILE = "transfer.json"
+ORIGINAL_VERSION = "v4"
+DEFAULT_ORIGINAL_PYTHON = ".venv-ref/bin/python"
+LOSS_FLAG = 0.2  # a run losing more than this fraction of its MJX success on the original is flagged
+WORKER = Path(gym_worker.__file__)
+
+# a policy of the original's batch: (observation [n, obs], desired_goal [n, goal]) -> actions [n, action]
+Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A checked evaluation, ready to run (nothing compiled yet).
+
+    Attributes:
+      config: the run's saved config.
+      trainer: ``train.make_train`` of it, its env sized for every run's episodes at once.
+      folder: the run folder.
+      epoch: the checkpoint played (epochs done).
+      backends: the backends to play, in ``BACKENDS`` order.
+      episodes: episodes per run.
+      seed: the first episode's reset seed (gymnasium) / the PRNG seed of the MJX episodes.
+      original_python: the side environment's python (gymnasium backend).
+      workers: processes stepping the original envs.
+      out: the result file.
+    """
+
+    config: cfg.Config
+    trainer: train.Trainer
+    folder: Path
+    epoch: int
+    backends: tuple[str, ...]
+    episodes: int
+    seed: int
+    original_python: Path
+    workers: int
+    out: Path
+
+
+@dataclasses.dataclass(frozen=True)
+class OriginalEpisodes:
+    """What ``play_original`` returns.
+
+    Attributes:
+      header: the workers' JSON header (versions, ``max_episode_steps``, ``distance_threshold``, sizes).
+      success: ``[n]`` 1.0 where episode ``j``'s last step succeeded.
+      final: ``[n, obs + goal + goal + 1]`` the last step's rows (``gym_worker``'s layout).
+      seconds: wall time of the episodes (workers' start included).
+    """
+
+    header: dict[str, Any]
+    success: np.ndarray
+    final: np.ndarray
+    seconds: float
+
+
+def build_parser() -> run.Parser:
+    """The command-line parser; its help lists every option with its default."""
+    p = run.Parser(
+        prog=f"python -m {PROG}",
+        description="Play a trained phes_jax.run run's deterministic policies (every seed) on its MJX env and on "
+        f"the original gymnasium-robotics Fetch*-{ORIGINAL_VERSION} envs, and write the success rates side by side.",
+        allow_abbrev=False,
+    )
+    p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
+    p.add_argument(
+        "--backend",
+        nargs="+",
+        choices=BACKENDS,
+        default=list(BACKENDS),
+        help="where to play: mjx (the run's env) and/or gymnasium (the original, MuJoCo C) (default: both)",
+    )
+    p.add_argument("--episodes", type=runfolder.number(int, 1), default=100, metavar="N",
+                   help="episodes per run (seed) on each backend (default: 100)")
+    p.add_argument("--epoch", type=runfolder.number(int, 1), default=None, metavar="E",
+                   help="the checkpoint to play, by epochs done (default: the latest)")
+    p.add_argument("--seed", type=runfolder.number(int, 0), default=0, metavar="S",
+                   help="reset seed of the first episode (gymnasium: episode i resets with S + i; mjx: "
+                   "PRNGKey(S)) (default: 0)")
+    p.add_argument("--original-python", default=DEFAULT_ORIGINAL_PYTHON, metavar="PYTHON",
+                   help="python of the side environment with gymnasium-robotics 1.4.2 (make reference-venv) "
+                   f"(default: {DEFAULT_ORIGINAL_PYTHON})")
+    p.add_argument("--workers", type=runfolder.number(int, 1), default=None, metavar="W",
+                   help="processes stepping the original envs (default: the CPU count, at most one per episode)")
+    p.add_argument("--out", default=None, metavar="FILE.json",
+                   help=f"the result file (default: RUN/{RESULT_FILE}; sections of other backends are kept "
+                   "while they are of the same checkpoint, episodes and seed)")
+    run.add_compile_cache(p)
+    return p
+
+
+def check_original_task(config: cfg.Config) -> None:
+    """Raises ``ConfigError`` unless the run's env is the original's task (only physics options overridden)."""
+    changed = sorted(k for k in config.env_kwargs if k not in PHYSICS_FIELDS)
+    if "goal_box" in changed:
+        raise cfg.ConfigError(
+            "the run trains on part of the goal range (env.goal_box); the original draws its goals from all of it, "
+            "so its success would mix trained and held-out goals: evaluate runs trained on the whole range"
+        )
+    if changed:
+        setting = ", ".join(f"env.{k}={config.env_kwargs[k]!r}" for k in changed)
+        raise cfg.ConfigError(
+            f"the run changes the task ({setting}); the original plays its own task, so only the physics options "
+            f"({', '.join(PHYSICS_FIELDS)}) may differ"
+        )
+
+
+def prepare(args: Any) -> Plan:
+    """Checks every input of the command line; compiles nothing.
+
+    Raises:
+      ValueError: (``ConfigError`` and the stages' own config errors) the first bad input.
+    """
+    folder = Path(args.run)
+    config = runfolder.read_config(folder, "evaluate plays")
+    backends = tuple(b for b in BACKENDS if b in args.backend)
+    if "gymnasium" in backends:
+        check_original_task(config)
+        if not Path(args.original_python).is_file():
+            raise cfg.ConfigError(
+                f"--original-python {args.original_python} does not exist: make reference-venv builds the side "
+                "environment with gymnasium-robotics 1.4.2"
+            )
+    epoch = runfolder.choose_epoch(folder, args.epoch)
+    out = Path(args.out) if args.out else folder / RESULT_FILE
+    if out.suffix.lower() != ".json":
+        raise cfg.ConfigError(f"--out {out}: the result is written as JSON; name a .json file")
+    run.check_writable(out.parent)
+    # the env is sized for every run's episodes in one call (MJX-Warp's contact pool)
+    sized = dataclasses.replace(config, eval_episodes=max(config.eval_episodes, args.episodes))
+    trainer = train.make_train(sized)
+    envs_total = config.num_runs * args.episodes
+    workers = min(args.workers or os.cpu_count() or 1, envs_total)
+    return Plan(
+        config=config,
+        trainer=trainer,
+        folder=folder,
+        epoch=epoch,
+        backends=backends,
+        episodes=args.episodes,
+        seed=args.seed,
+        original_python=Path(args.original_python),
+        workers=workers,
+        out=out,
+    )
+
+
+def play_mjx(trainer: train.Trainer, agents: ddpg.AgentState, episodes: int, seed: int) -> np.ndarray:
+    """``[runs, episodes]`` successes of every run's deterministic episodes in its MJX env, one jitted rollout.
+
+    Every run plays the same episodes (``PRNGKey(seed)``'s resets).
+
+    Raises:
+      ValueError: the physics dropped contacts.
+    """
+    env = trainer.env
+
+    def one(agent: ddpg.AgentState, rng: jax.Array) -> tuple[jax.Array, jax.Array]:
+        played, metrics, _ = trainer.rollout(agent, rng, episodes, explore=False)
+        return env.is_success(played.ag[:, -1], played.goal[:, -1]), metrics.get("overflow", jnp.zeros(()))
+
+    rng = jax.random.PRNGKey(seed)
+    success, overflow = jax.device_get(jax.jit(jax.vmap(one, in_axes=(0, None)))(agents, rng))
+    if np.max(overflow) > 0:
+        raise ValueError("the physics dropped contacts in the MJX episodes; pass fewer --episodes")
+    return np.asarray(success)
+
+
+def _worker_error(process: subprocess.Popen, log: Any) -> RuntimeError:
+    """The error of a worker that stopped answering, with its stderr's tail (it is given 10 s to exit first)."""
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+    log.seek(0)
+    tail = log.read().decode(errors="replace").strip().splitlines()[-15:]
+    return RuntimeError(
+        f"a gymnasium worker ({WORKER.name}) stopped with status {process.returncode}:\n" + "\n".join(tail)
+    )
+
+
+def play_original(
+    python: Path,
+    env_id: str,
+    seeds: np.ndarray,
+    policy: Policy,
+    workers: int,
+    steps: int,
+    progress: bool = True,
+) -> OriginalEpisodes:
+    """Plays one episode of ``steps`` steps per seed on the original ``env_id``, ``policy`` acting for all at once.
+
+    Args:
+      python: the side environment's python (gymnasium-robotics 1.4.2).
+      env_id: a gymnasium id, e.g. ``FetchPush-v4``.
+      seeds: ``[n]`` reset seeds, one per episode.
+      policy: actions of the whole batch from its observations and desired goals.
+      workers: processes stepping the envs (each a contiguous share of the episodes).
+      steps: the episode length; must be the env's ``max_episode_steps``.
+      progress: show a progress bar over the steps.
+
+    Raises:
+      RuntimeError: a worker failed (its stderr's tail in the message).
+      ValueError: the env's episode length is not ``steps``, or the workers disagree on the env.
+    """
+    start = time.perf_counter()
+    shares = [s for s in np.array_split(np.asarray(seeds, np.int64), workers) if len(s)]
+    logs = [tempfile.TemporaryFile() for _ in shares]
+    procs = [
+        subprocess.Popen([str(python), "-P", str(WORKER), env_id], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=log)
+        for log in logs
+    ]
+
+    def read(proc: subprocess.Popen, log: Any) -> np.ndarray:
+        try:
+            reply = gym_worker.receive(proc.stdout)
+        except EOFError:
+            reply = None
+        if reply is None:
+            raise _worker_error(proc, log)
+        return reply
+
+    def post(messages: Sequence[np.ndarray]) -> None:
+        for proc, log, message in zip(procs, logs, messages):
+            try:
+                gym_worker.send(proc.stdin, message)
+            except BrokenPipeError:
+                raise _worker_error(proc, log) from None
+
+    def collect() -> list[np.ndarray]:
+        return [read(proc, log) for proc, log in zip(procs, logs)]
+
+    try:
+        post(shares)
+        headers = [json.loads(reply.tobytes()) for reply in collect()]
+        header = headers[0]
+        if any(h != header for h in headers):
+            raise ValueError(f"the gymnasium workers disagree on {env_id}: {headers}")
+        if header["max_episode_steps"] != steps:
+            raise ValueError(
+                f"{env_id} ends its episodes after {header['max_episode_steps']} steps; the run's env after {steps}"
+            )
+        sizes = header["sizes"]
+        cut = np.cumsum([sizes["observation"], sizes["achieved_goal"], sizes["desired_goal"]])
+        bounds = np.cumsum([0] + [len(s) for s in shares])
+        rows = np.concatenate(collect())
+        bar = tqdm(range(steps), desc=f"{env_id} steps", unit="step", disable=not progress, dynamic_ncols=True)
+        for _ in bar:
+            actions = np.asarray(policy(rows[:, : cut[0]], rows[:, cut[1] : cut[2]]), np.float64)
+            post([actions[a:b] for a, b in zip(bounds[:-1], bounds[1:])])
+            rows = np.concatenate(collect())
+        for proc in procs:
+            proc.stdin.close()
+        for proc, log in zip(procs, logs):
+            if proc.wait() != 0:
+                raise _worker_error(proc, log)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        for log in logs:
+            log.close()
+    return OriginalEpisodes(header=header, success=rows[:, -1].copy(), final=rows, seconds=time.perf_counter() - start)
+
+
+def agent_policy(agent: ddpg.Agent, agents: ddpg.AgentState, runs: int) -> Policy:
+    """The deterministic actions of every run's agent for a batch laid out ``[runs * episodes, ...]`` (run-major)."""
+
+    def act(obs: jax.Array, goal: jax.Array) -> jax.Array:
+        key = jax.random.PRNGKey(0)  # no exploration: the key is not drawn from
+
+        def one(state: ddpg.AgentState, o: jax.Array, g: jax.Array) -> jax.Array:
+            return agent.act(state, o, g, key, False)
+
+        return jax.vmap(one)(agents, obs.reshape(runs, -1, obs.shape[-1]), goal.reshape(runs, -1, goal.shape[-1]))
+
+    jitted = jax.jit(act)
+
+    def policy(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        actions = jitted(jnp.asarray(obs, jnp.float32), jnp.asarray(goal, jnp.float32))
+        return np.asarray(actions).reshape(obs.shape[0], -1)
+
+    return policy
+
+
+def _section(success: np.ndarray, seconds: float, **extra: Any) -> dict[str, Any]:
+    per_run = success.mean(axis=1)
+    return {"success": [float(s) for s in per_run], "mean": float(per_run.mean()), "seconds": round(seconds, 2),
+            **extra}
+
+
+def _merge(out: Path, result: dict[str, Any]) -> dict[str, Any]:
+    """``result`` with the earlier file's sections of the backends not played now, where they are of the same
+    checkpoint, episodes and seed (otherwise they are stale and dropped)."""
+    if not out.is_file():
+        return result
+    try:
+        earlier = json.loads(out.read_text())
+    except json.JSONDecodeError:
+        return result
+    same = all(earlier.get(k) == result[k] for k in ("env", "epoch", "episodes", "seed", "runs"))
+    if same:
+        for backend in BACKENDS:
+            if backend in earlier and backend not in result:
+                result[backend] = earlier[backend]
+    return result
+
+
+def compare(result: dict[str, Any]) -> list[str]:
+    """The printed table: per run, success on each backend, and the original's loss where both were played."""
+    both = all(b in result for b in BACKENDS)
+    lines = [f"{'run':<28}" + "".join(f"{b:>12}" for b in BACKENDS if b in result) + ("    change" if both else "")]
+    for i, label in enumerate(result["runs"]):
+        line = f"{label:<28}" + "".join(f"{result[b]['success'][i]:>12.3f}" for b in BACKENDS if b in result)
+        if both:
+            mjx, original = result["mjx"]["success"][i], result["gymnasium"]["success"][i]
+            line += f"  {original - mjx:+8.3f}" + ("  loses > 1/5" if original < (1 - LOSS_FLAG) * mjx else "")
+        lines.append(line)
+    return lines
+
+
+def execute(plan: Plan) -> dict[str, Any]:
+    """Plays the plan's backends and writes the result file; returns what it wrote."""
+    config, trainer = plan.config, plan.trainer
+    agents = runfolder.restore_agents(trainer, plan.folder, plan.epoch)
+    labels = [f"{label + ' ' if label else ''}seed {s}" for label, _ in cfg.point_hparams(config)
+              for s in range(config.seeds)]
+    result: dict[str, Any] = {"env": config.env, "epoch": plan.epoch, "episodes": plan.episodes, "seed": plan.seed,
+                              "runs": labels}
+    if "mjx" in plan.backends:
+        t = time.perf_counter()
+        success = play_mjx(trainer, agents, plan.episodes, plan.seed)
+        result["mjx"] = _section(success, time.perf_counter() - t, physics=trainer.env.physics)
+    if "gymnasium" in plan.backends:
+        env = trainer.env
+        env_id = f"{config.env}-{ORIGINAL_VERSION}"
+        seeds = np.tile(plan.seed + np.arange(plan.episodes), config.num_runs)
+        played = play_original(plan.original_python, env_id, seeds,
+                               agent_policy(trainer.agent, agents, config.num_runs), plan.workers, env.episode_length)
+        if abs(played.header["distance_threshold"] - env.config.distance_threshold) > 1e-12:
+            raise ValueError(f"{env_id}'s distance_threshold is {played.header['distance_threshold']}, the run's "
+                             f"{env.config.distance_threshold}")
+        result["gymnasium"] = _section(
+            played.success.reshape(config.num_runs, plan.episodes), played.seconds, env_id=env_id,
+            versions=played.header["versions"], workers=plan.workers,
+        )
+    result = _merge(plan.out, result)
+    plan.out.parent.mkdir(parents=True, exist_ok=True)
+    partial = plan.out.with_name(plan.out.name + ".partial")
+    partial.write_text(json.dumps(result, indent=2) + "\n")
+    partial.replace(plan.out)
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Evaluates the run; returns the exit status (2 for bad input, before anything is compiled)."""
+    checked = run.check_inputs(PROG, build_parser(), prepare, argv)
+    if checked is None:
+        return 2
+    args, plan = checked
+    run.use_compile_cache(args.compile_cache)
+    print(f"{PROG}: {args.run}: {plan.config.env} epoch {plan.epoch}, {plan.config.num_runs} run(s) x "
+          f"{plan.episodes} episodes on {', '.join(plan.backends)}", file=sys.stderr)
+    try:
+        result = execute(plan)
+    except (ValueError, RuntimeError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    print("\n".join(compare(result)))
+    print(f"{PROG}: wrote {plan.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Reading a finished ``phes_jax.run`` run folder: its config, its checkpoints, its trained agents.
+
+The commands that use a trained run (``phes_jax.render``, ``phes_jax.evaluate``)
+check their inputs with these before anything is compiled; every bad input is a
+``ConfigError`` that names it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Callable
+
+import jax
+
+from envs.fetch import TASKS
+from phes_jax import config as cfg
+from phes_jax import ddpg, run, train
+from phes_jax.checkpoint import Checkpoints, saved_epochs
+
+CHECKPOINTS = "checkpoints"
+
+
+def number(kind: type, minimum: float | None = None, even: bool = False) -> Callable[[str], float]:
+    """An argparse ``type`` reading a finite ``kind`` (int or float) of at least ``minimum`` (and even, if asked)."""
+    need = {(int, False): "an integer", (int, True): "an even integer", (float, False): "a number"}[kind, even]
+    need += f" >= {minimum:g}" if minimum is not None else ""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
+        if not math.isfinite(value) or (minimum is not None and value < minimum) or (even and value % 2):
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}")
+        return value
+
+    return parse
+
+
+def read_config(folder: Path, purpose: str) -> cfg.Config:
+    """The saved config of the Fetch run in ``folder``.
+
+    Args:
+      folder: a run folder (``phes_jax.run --out``).
+      purpose: what the caller does with Fetch runs only, for the error on other envs ("rendering draws").
+
+    Raises:
+      ConfigError: no such folder, no or invalid ``config.json``, or a run of an env that is no Fetch task.
+    """
+    if not folder.is_dir():
+        raise cfg.ConfigError(f"no run folder {folder}")
+    saved = folder / run.CONFIG_FILE
+    if not saved.is_file():
+        raise cfg.ConfigError(f"{folder} holds no {run.CONFIG_FILE}: it is no phes_jax.run run folder")
+    try:
+        config = cfg.from_dict(json.loads(saved.read_text()))
+    except json.JSONDecodeError as e:
+        raise cfg.ConfigError(f"{saved} is not valid JSON: {e}") from e
+    if config.env not in TASKS:
+        raise cfg.ConfigError(
+            f"{folder} is a {config.env} run: {config.env} has no MuJoCo model; {purpose} the Fetch tasks "
+            f"({', '.join(TASKS)})"
+        )
+    return config
+
+
+def choose_epoch(folder: Path, epoch: int | None) -> int:
+    """``epoch`` (epochs done) if the run folder holds its checkpoint; None: the latest one.
+
+    Raises:
+      ConfigError: no checkpoint at all, or none of ``epoch``.
+    """
+    epochs = saved_epochs(folder / CHECKPOINTS)
+    if not epochs:
+        raise cfg.ConfigError(
+            f"{folder} holds no checkpoint yet (phes_jax.run saves one every checkpoint_every epochs and at the end)"
+        )
+    chosen = epochs[-1] if epoch is None else epoch
+    if chosen not in epochs:
+        raise cfg.ConfigError(f"--epoch {chosen}: {folder} holds checkpoints of epochs {epochs} only")
+    return chosen
+
+
+def restore_agents(trainer: train.Trainer, folder: Path, epoch: int) -> ddpg.AgentState:
+    """Every run's agent at ``epoch`` (leading axis: the runs); of the train state only the agent is read."""
+    abstract = train.abstract_state(trainer)
+    checkpoints = Checkpoints(folder / CHECKPOINTS)
+    try:
+        return checkpoints.restore_fields(epoch, {"agent": abstract.agent}, jax.devices()[0])["agent"]
+    finally:
+        checkpoints.close()
+
+
+__all__ = ["CHECKPOINTS", "choose_epoch", "number", "read_config", "restore_agents"]
