@@ -49,6 +49,7 @@ from typing import Any, Mapping, Sequence
 import envs
 from envs.fetch import TASKS as FETCH_TASKS
 from phes_jax import config as cfg
+from experiments import cost
 from phes_jax import evaluate, run, runfolder, runlog
 
 PROG = "experiments.ablation"
@@ -419,6 +420,37 @@ def execute(
     return status
 
 
+def estimates(selected: Sequence[Job], profile_file: Path) -> dict[tuple[str, str], float | str]:
+    """Each job's estimated GPU minutes (``experiments.cost``) by ``(task, name)``, or why it has none."""
+    try:
+        profile = cost.load_profile(profile_file)
+    except cost.CostError as e:
+        return {(job.task, job.name): str(e) for job in selected}
+    out: dict[tuple[str, str], float | str] = {}
+    for job in selected:
+        try:
+            out[job.task, job.name] = cost.run_minutes(profile, job.exp, resolve(job))
+        except cost.CostError as e:
+            out[job.task, job.name] = str(e)
+    return out
+
+
+def cost_summary(selected: Sequence[Job], minutes: dict[tuple[str, str], float | str], profile_file: Path) -> str:
+    """The dry run's last lines: GPU minutes of the selected main pairs and controls, and what has no estimate."""
+    lines = []
+    for group, label in ((MAIN, "main pairs"), (CONTROL, "controls")):
+        jobs_ = [j for j in selected if j.group == group]
+        known = [minutes[j.task, j.name] for j in jobs_ if isinstance(minutes[j.task, j.name], float)]
+        if jobs_:
+            lines.append(
+                f"{PROG}: {label}: {sum(known):.1f} GPU min estimated for {len(known)} of {len(jobs_)} "
+                f"({profile_file.name})"
+            )
+    reasons = sorted({m for m in minutes.values() if isinstance(m, str)})
+    lines += [f"{PROG}: no estimate: {reason}" for reason in reasons]
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     p = run.Parser(
@@ -448,7 +480,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-transfer", action="store_true", help="do not play the policies on the original envs")
     p.add_argument(
-        "--dry-run", action="store_true", help="list the selected pairs, their state and command; run nothing"
+        "--dry-run",
+        action="store_true",
+        help="list the selected pairs, their state, command and estimated GPU minutes (experiments.cost); run nothing",
+    )
+    p.add_argument(
+        "--cost-profile",
+        default=str(cost.profile_path(cost.DEFAULT_CARD)),
+        help="the bench_train profile record the GPU minutes are estimated from (default: the committed "
+        f"{cost.DEFAULT_CARD} one, {cost.profile_path(cost.DEFAULT_CARD).relative_to(ROOT)})",
     )
     return p
 
@@ -472,14 +512,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
+    minutes = estimates(selected, Path(args.cost_profile)) if args.dry_run else {}
     for job, (where, diff) in zip(selected, states):
         note = (
             f" (made with another config: {'; '.join(diff)}; delete {job.folder(results_dir)} to rerun)" if diff else ""
         )
-        print(f"{job.task:<18} {job.name:<15} {where:<7} phes_jax.run {shlex.join(job.argv)}{note}")
+        minute = minutes.get((job.task, job.name))
+        estimate = f"{minute:7.1f} GPU min  " if isinstance(minute, float) else ""
+        print(f"{job.task:<18} {job.name:<15} {where:<7} {estimate}phes_jax.run {shlex.join(job.argv)}{note}")
     counts = {s: sum(w == s for w, _ in states) for s in (TODO, RESUME, DONE, STALE)}
     print(f"{PROG}: {len(selected)} pairs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
     if args.dry_run:
+        print(cost_summary(selected, minutes, Path(args.cost_profile)))
         return 0
     failed = [f"{job.task} {job.name} (stale)" for job, (where, _) in zip(selected, states) if where == STALE]
     for job, (where, _) in zip(selected, states):

@@ -12,8 +12,11 @@ done ahead of time and reported apart:
   ratio (for the GPU presets: that of OpenAI baselines HER).
 * ``seeds``: E0 at the first env count with ``--seeds`` vmapped runs against
   one: median epoch time of each and their ratio (target: <= 2x for 5 seeds).
-* ``profile``: E0 and E3 (one seed, at the first env count): each stage of the
-  epoch jitted alone (``profile_stages``) and its share of the epoch's time.
+* ``profile``: each of ``--exps`` at the first env count with ``--profile-seeds``
+  vmapped seeds: each stage of the epoch jitted alone (``profile_stages``) and
+  its share of the epoch's time, with the epoch's compile time; then, for each
+  of ``--profile-tasks``, E0's rollout and evaluation stages on that task. These
+  rows are what ``experiments.cost`` estimates the grid's GPU minutes from.
 * ``to90``: E0 (one seed, at the first env count) trained epoch after epoch
   until the eval success reaches 90% (at most the preset's epochs), on each
   ``--to90-envs`` task: wall clock with and without the compile, epochs and
@@ -45,7 +48,7 @@ import json
 import platform
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -168,11 +171,13 @@ class Results:
         self.path.write_text(json.dumps(self.data, indent=2) + "\n")
 
 
-def sps_config(exp: str, num_envs: int, base: dict[str, Any], cycles: int | None = None) -> cfg.Config:
-    """``exp`` with one seed at ``num_envs`` envs, its data-to-update ratio kept (``cycles``: per epoch)."""
+def sps_config(
+    exp: str, num_envs: int, base: dict[str, Any], cycles: int | None = None, seeds: int = 1
+) -> cfg.Config:
+    """``exp`` with ``seeds`` seeds at ``num_envs`` envs, its data-to-update ratio kept (``cycles``: per epoch)."""
     preset = make_config(exp, base)
     extra = {"cycles_per_epoch": cycles} if cycles else {}
-    return make_config(exp, {**base, "seeds": 1, **scaled(preset, num_envs, preset.num_envs), **extra})
+    return make_config(exp, {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs), **extra})
 
 
 def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
@@ -281,7 +286,8 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
 
 
 def profile_stages(trainer: train.Trainer) -> dict[str, Any]:
-    """The stages of one epoch as jitted functions of a train state (vmapped over the runs, as ``train.batched``).
+    """The stages of one epoch as functions of a train state, vmapped over the runs as ``train.batched`` does
+    (``compile_stages`` jits them).
 
     Each returns what the next would consume, so that nothing is optimized away:
     ``rollout`` (one cycle's training episodes: policy and env steps), ``insert``
@@ -323,37 +329,57 @@ def profile_stages(trainer: train.Trainer) -> dict[str, Any]:
     def evaluate(state):
         return trainer.evaluate(state.agent, state.rng)[0]
 
-    vm = lambda f: jax.jit(jax.vmap(f))
+    vm = jax.vmap
     return {"rollout": vm(rollout), "insert": vm(insert), "updates": vm(updates), "sampling": vm(sampling),
             "evaluate": vm(evaluate)}
 
 
+# stages that return a new buffer: their state argument is donated, as the epoch donates its state, so that
+# they write the buffer in place instead of copying every leaf of it into a new output
+WRITES_BUFFER = ("insert", "updates", "sampling")
+
+
+def compile_stages(stages: dict[str, Callable], state: Any, options: dict[str, Any]) -> dict[str, Callable]:
+    """``profile_stages`` jitted and compiled for ``state`` with the XLA ``options`` of the epoch they are compared
+    with (``insert`` takes the rollout's episodes too; ``WRITES_BUFFER`` stages donate the state)."""
+    episodes = jax.eval_shape(stages["rollout"], state) if "insert" in stages else None
+    return {
+        name: jax.jit(f, donate_argnums=0 if name in WRITES_BUFFER else ())
+        .lower(*((state, episodes) if name == "insert" else (state,)))
+        .compile(compiler_options=options)
+        for name, f in stages.items()
+    }
+
+
+def median_ms(stage: Callable, state: Any, repeats: int, *rest: Any) -> float:
+    """Median wall milliseconds of ``stage(copy of state, *rest)`` (its result waited for) over ``repeats`` calls
+    after a first one; each call gets a fresh copy of ``state``, made before its clock starts."""
+    fresh = lambda: jax.block_until_ready(jax.tree.map(jnp.copy, state))  # noqa: E731
+    jax.block_until_ready(stage(fresh(), *rest))
+    times = []
+    for _ in range(repeats):
+        copy = fresh()
+        t = time.perf_counter()
+        jax.block_until_ready(stage(copy, *rest))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e3)
+
+
 def bench_profile(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
-    """Each stage's share of an E0 and an E3 epoch at the first env count, one seed (``profile_stages``)."""
-    for exp in ("E0", "E3"):
-        config = sps_config(exp, args.envs[0], base, args.sps_cycles)
+    """Each stage's share of an epoch of every ``--exps`` at the first env count with ``--profile-seeds`` seeds
+    (``profile_stages``); then E0's rollout and evaluation on each ``--profile-tasks`` task."""
+    for exp in args.exps:
+        config = sps_config(exp, args.envs[0], base, args.sps_cycles, args.profile_seeds)
         m = compiled.get(config)
         m.restart()
         epoch_s, _ = m.median_epoch(args.repeats)
-        stages = profile_stages(m.trainer)
         state = m.state
+        stages = compile_stages(profile_stages(m.trainer), state, compiled.options)
         episodes = jax.block_until_ready(stages["rollout"](state))
-        calls = {
-            "rollout": lambda: stages["rollout"](state),
-            "insert": lambda: stages["insert"](state, episodes),
-            "updates": lambda: stages["updates"](state),
-            "sampling": lambda: stages["sampling"](state),
-            "evaluate": lambda: stages["evaluate"](state),
+        ms = {
+            name: median_ms(stage, state, args.repeats, *((episodes,) if name == "insert" else ()))
+            for name, stage in stages.items()
         }
-        ms = {}
-        for name, call in calls.items():
-            jax.block_until_ready(call())
-            times = []
-            for _ in range(args.repeats):
-                t = time.perf_counter()
-                jax.block_until_ready(call())
-                times.append(time.perf_counter() - t)
-            ms[name] = float(np.median(times) * 1e3)
         cycles = config.cycles_per_epoch
         seconds = {
             "env rollout": cycles * ms["rollout"] / 1e3,
@@ -363,21 +389,33 @@ def bench_profile(args, results: Results, base: dict[str, Any], compiled: Compil
             "evaluation": ms["evaluate"] / 1e3,
         }
         seconds["rest (host, metrics, dispatch)"] = epoch_s - sum(seconds.values())
-        results.add(
-            "profile",
-            {
-                "exp": exp,
-                "env": config.env,
-                "physics": m.trainer.env.physics,
-                "num_envs": config.num_envs,
-                "updates_per_cycle": config.updates_per_cycle,
-                "cycles_per_epoch": cycles,
-                "epoch_s_median": epoch_s,
-                "stage_ms_per_call": ms,
-                "epoch_seconds": seconds,
-                "epoch_share": {k: v / epoch_s for k, v in seconds.items()},
-            },
-        )
+        results.add("profile", {**profile_row(exp, config, m.trainer), "compile_s": m.compile_s,
+                                "epoch_s_median": epoch_s, "stage_ms_per_call": ms, "epoch_seconds": seconds,
+                                "epoch_share": {k: v / epoch_s for k, v in seconds.items()}})
+    for task in args.profile_tasks:
+        config = sps_config("E0", args.envs[0], {**base, "env": task}, args.sps_cycles, args.profile_seeds)
+        trainer = train.make_train(config)
+        init, _ = train.batched(trainer)
+        state = jax.block_until_ready(init(*train.run_inputs(trainer)))
+        physics = {k: f for k, f in profile_stages(trainer).items() if k in ("rollout", "evaluate")}
+        stages = compile_stages(physics, state, compiled.options)
+        ms = {name: median_ms(stage, state, args.repeats) for name, stage in stages.items()}
+        results.add("profile_tasks", {**profile_row("E0", config, trainer), "stage_ms_per_call": ms})
+
+
+def profile_row(exp: str, config: cfg.Config, trainer: train.Trainer) -> dict[str, Any]:
+    """What a profile row says of its config (the keys ``experiments.cost`` matches cells against)."""
+    return {
+        "exp": exp,
+        "env": config.env,
+        "physics": trainer.env.physics,
+        "num_envs": config.num_envs,
+        "seeds": config.seeds,
+        "batch_size": config.batch_size,
+        "eval_episodes": config.eval_episodes,
+        "updates_per_cycle": config.updates_per_cycle,
+        "cycles_per_epoch": config.cycles_per_epoch,
+    }
 
 
 def plot_to90(rows: Sequence[dict[str, Any]], path: Path) -> Path:
@@ -421,7 +459,11 @@ def summary_table(data: dict[str, Any]) -> str:
         lines.append(f"seeds {r['seeds']}: epoch {r['epoch_s_median']:.3f} s, {r['time_ratio_vs_1_seed']:.2f}x one seed")
     for r in data["profile"]:
         shares = ", ".join(f"{k} {v:.0%}" for k, v in r["epoch_share"].items())
-        lines.append(f"profile {r['exp']} {r['num_envs']} envs, epoch {r['epoch_s_median']:.2f} s: {shares}")
+        lines.append(f"profile {r['exp']} {r['num_envs']} envs x {r['seeds']} seeds, epoch {r['epoch_s_median']:.2f} s "
+                     f"(compile {r['compile_s']:.1f} s): {shares}")
+    for r in data["profile_tasks"]:
+        ms = ", ".join(f"{k} {v:.1f} ms" for k, v in r["stage_ms_per_call"].items())
+        lines.append(f"profile E0 {r['env']} {r['num_envs']} envs x {r['seeds']} seeds: {ms}")
     for r in data["to90"]:
         lines.append(
             f"to 90% {r['env']}: epoch {r['reached_epoch']}, {r['wall_s_without_compile']} s without compile, "
@@ -447,6 +489,10 @@ def main() -> None:
     p.add_argument("--to90-cycles", type=int, default=None, help="to90: cycles per epoch (default: the preset's)")
     p.add_argument("--to90-epochs", type=int, default=None, help="most epochs for to90 (default: the preset's)")
     p.add_argument("--sps-env", default=None, help="task of sps and seeds (default FetchPush; --small: PointReach)")
+    p.add_argument("--profile-seeds", type=int, default=1, help="profile: vmapped seeds (default 1)")
+    p.add_argument(
+        "--profile-tasks", default="", help="profile: comma-separated tasks of E0's rollout and evaluation (default: none)"
+    )
     run.add_compile_cache(p, default="off")
     p.add_argument(
         "--replot", nargs="+", type=Path, default=None, metavar="JSON",
@@ -463,6 +509,7 @@ def main() -> None:
     args.envs = [int(x) for x in (args.envs or ("4" if small else "256,1024,4096")).split(",")]
     args.repeats = args.repeats or (2 if small else 3)
     args.to90_envs = (args.to90_envs or ("PointReach" if small else "FetchReach,FetchPush")).split(",")
+    args.profile_tasks = [t for t in args.profile_tasks.split(",") if t]
     parts = args.parts.split(",")
     compiled = Compiled(SMALL_COMPILE if small else {})
     base = {**SMALL} if small else {}
@@ -481,7 +528,7 @@ def main() -> None:
         "targets": TARGETS,
         "args": {k: v for k, v in vars(args).items()},
     }
-    results = Results(out / f"bench_train{args.tag}.json", header, ("sps", "seeds", "to90", "profile"))
+    results = Results(out / f"bench_train{args.tag}.json", header, ("sps", "seeds", "to90", "profile", "profile_tasks"))
     runners = {"sps": bench_sps, "seeds": bench_seeds, "to90": bench_to90, "profile": bench_profile}
     unknown = sorted(set(parts) - set(runners))
     if unknown:

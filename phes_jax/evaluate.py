@@ -341,7 +341,7 @@ def agent_policy(agent: ddpg.Agent, agents: ddpg.AgentState, runs: int) -> Polic
 
 
 def _section(success: np.ndarray, seconds: float, **extra: Any) -> dict[str, Any]:
-    per_run = success.mean(axis=1)
+    per_run = np.asarray(success, np.float64).mean(axis=1)
     return {"success": [float(s) for s in per_run], "mean": float(per_run.mean()), "seconds": round(seconds, 2),
             **extra}
 

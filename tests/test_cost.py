@@ -1,0 +1,107 @@
+"""``experiments.cost``: the GPU-minute model reproduces the profiled epoch, scales exactly in cycles, updates and
+epochs, carries an experiment to another task through E0's physics alone, and refuses what it cannot estimate;
+``experiments.ablation --dry-run`` prints the estimates."""
+
+import json
+
+import pytest
+
+from experiments import ablation, cost
+from phes_jax import config as cfg
+
+# E0 and E2 profiled on FetchPush at 256 envs x 5 seeds with 10 cycles of 270 updates; E0's physics on FetchSlide
+SIZES = {"num_envs": 256, "seeds": 5, "batch_size": 4864, "eval_episodes": 380}
+E0_MS = {"rollout": 300.0, "insert": 20.0, "updates": 540.0, "sampling": 100.0, "evaluate": 400.0}
+E2_MS = {"rollout": 350.0, "insert": 20.0, "updates": 1080.0, "sampling": 100.0, "evaluate": 450.0}
+SLIDE_MS = {"rollout": 500.0, "evaluate": 700.0}
+
+
+def record(tmp_path, **change):
+    rows = [
+        {"exp": exp, "env": "FetchPush", **SIZES, "updates_per_cycle": 270, "cycles_per_epoch": 10,
+         "compile_s": compile_s, "epoch_s_median": epoch_s, "stage_ms_per_call": ms}
+        for exp, ms, epoch_s, compile_s in (("E0", E0_MS, 9.0, 12.0), ("E2", E2_MS, 15.0, 30.0))
+    ]  # fmt: skip
+    tasks = [{"exp": "E0", "env": "FetchSlide", **SIZES, "updates_per_cycle": 270, "cycles_per_epoch": 10,
+              "stage_ms_per_call": SLIDE_MS}]  # fmt: skip
+    data = {"device_kind": "NVIDIA H100 80GB HBM3", "profile": rows, "profile_tasks": tasks, **change}
+    path = tmp_path / "bench_train_profile_test.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def config(exp="E0", env="FetchPush", **top):
+    data = cfg.merge(cfg.load_preset(exp), {"env": env, "num_envs": 256, "seeds": 5, "updates_per_cycle": 270,
+                                            "cycles_per_epoch": 10, "epochs": 20, **top})
+    return cfg.from_dict(data)
+
+
+def test_the_profiled_epoch_is_reproduced_and_scales_in_cycles_updates_and_epochs(tmp_path):
+    profile = cost.load_profile(record(tmp_path))
+    assert profile.task == "FetchPush" and profile.device == "NVIDIA H100 80GB HBM3"
+    assert cost.epoch_seconds(profile, "E0", config()) == pytest.approx(9.0)
+    assert cost.epoch_seconds(profile, "E2", config("E2")) == pytest.approx(15.0)
+    # E0: rest = 9000 - (10 * (300 + 20 + 540) + 400) = 0 ms; one gradient step 2 ms
+    # 5 cycles of 540 updates: 5 * (300 + 20 + 540 * 2) + 400 + 0 = 7400 ms
+    assert cost.epoch_seconds(profile, "E0", config(cycles_per_epoch=5, updates_per_cycle=540)) == pytest.approx(7.4)
+    # E2: rest = 15000 - (10 * 1450 + 450) = 50 ms; step 4 ms; 10 cycles of 135 updates: 10 * (370 + 540) + 450 + 50
+    assert cost.epoch_seconds(profile, "E2", config("E2", updates_per_cycle=135)) == pytest.approx(9.6)
+    assert cost.run_minutes(profile, "E2", config("E2", epochs=40)) == pytest.approx((30.0 + 40 * 15.0) / 60)
+
+
+def test_another_task_changes_the_physics_stages_only(tmp_path):
+    profile = cost.load_profile(record(tmp_path))
+    # E0 on Slide: rollout 500 and evaluate 700 instead of 300 and 400: +10 * 200 + 300 ms
+    assert cost.epoch_seconds(profile, "E0", config(env="FetchSlide")) == pytest.approx(9.0 + 2.0 + 0.3)
+    # E2 on Slide: its own networks' share carried over: 350 + 200 per cycle, 450 + 300 evaluation
+    assert cost.epoch_seconds(profile, "E2", config("E2", env="FetchSlide")) == pytest.approx(15.0 + 2.3)
+
+
+@pytest.mark.parametrize(
+    "exp, env, top, message",
+    [
+        ("E1", "FetchPush", {}, r"does not profile E1 \(it has E0, E2\)"),
+        ("E0", "FetchPickAndPlace", {}, r"no rollout of FetchPickAndPlace \(bench_train --profile-tasks"),
+        ("E0", "FetchPush", {"num_envs": 1024, "updates_per_cycle": 1080}, r"at num_envs=256; the run has num_envs=1024"),
+        ("E2", "FetchPush", {"seeds": 1}, r"at seeds=5; the run has seeds=1"),
+        ("E0", "FetchPush", {"eval_episodes": 100}, r"at eval_episodes=380; the run has eval_episodes=100"),
+    ],
+)
+def test_what_the_record_cannot_estimate_is_an_error(tmp_path, exp, env, top, message):
+    profile = cost.load_profile(record(tmp_path))
+    with pytest.raises(cost.CostError, match=message):
+        cost.epoch_seconds(profile, exp, config(exp, env, **top))
+
+
+def test_unusable_records(tmp_path):
+    with pytest.raises(cost.CostError, match="no profile record .*: measure one on the GPU"):
+        cost.load_profile(tmp_path / "none.json")
+    with pytest.raises(cost.CostError, match="holds no profile rows"):
+        cost.load_profile(record(tmp_path, profile=[]))
+    data = json.loads(record(tmp_path).read_text())
+    data["profile"][1]["env"] = "FetchSlide"
+    mixed = tmp_path / "mixed.json"
+    mixed.write_text(json.dumps(data))
+    with pytest.raises(cost.CostError, match="on several tasks"):
+        cost.load_profile(mixed)
+
+
+def test_dry_run_prints_each_pairs_minutes_and_the_total(tmp_path, capsys):
+    grid = tmp_path / "grid.json"
+    settings = {"num_envs": 256, "updates_per_cycle": 270, "epochs": 20}
+    grid.write_text(json.dumps({"seeds": 5, "experiments": ["E0", "E2"],
+                                "tasks": {"FetchPush": settings, "FetchSlide": {**settings, "epochs": 60}},
+                                "controls": {"E1-alpha0": {"exp": "E1", "set": {"replay.alpha": 0.0},
+                                                           "tasks": {"FetchPush": {}}}}}))  # fmt: skip
+    argv = ["--grid", str(grid), "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results")]
+    assert ablation.main([*argv, "--dry-run", "--cost-profile", str(record(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    lines = {tuple(line.split()[:2]): line for line in out.splitlines() if line.startswith("Fetch")}
+    # the presets' cycles (10) and 20 / 60 epochs: E0 Push 12 s + 20 * 9 s; E2 Slide 30 s + 60 * 17.3 s
+    assert "    3.2 GPU min  phes_jax.run" in lines["FetchPush", "E0"]
+    assert f"{(30 + 60 * 17.3) / 60:7.1f} GPU min" in lines["FetchSlide", "E2"]
+    total = (12 + 20 * 9.0 + 30 + 20 * 15.0 + 12 + 60 * 11.3 + 30 + 60 * 17.3) / 60
+    assert f"main pairs: {total:.1f} GPU min estimated for 4 of 4" in out
+    assert "controls: 0.0 GPU min estimated for 0 of 1" in out
+    assert "no estimate: " in out and "does not profile E1" in out
+
