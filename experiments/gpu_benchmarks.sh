@@ -20,6 +20,11 @@
 #   envsizes  bench_envs: FetchPush at 256 1024 16384           (ENVSIZES_S, 250)
 #   fidelity  experiments.fidelity under FIDELITY_SET overrides (FIDELITY_S, 300)
 #   train     bench_train (TRAIN_PARTS, TRAIN_ENVS, TRAIN_ARGS)  (TRAIN_S, 540)
+#   profile   bench_train --parts profile at the grid's size (PROFILE_ENVS envs x PROFILE_SEEDS seeds, every
+#             experiment on FetchPush, E0's physics on PROFILE_TASKS): OUT/bench_train_profile.json, the record
+#             experiments.cost estimates GPU minutes from (PROFILE_S, 400)
+#   cell      experiments.ablation CELL_ARGS (e.g. "--tasks FetchPush --exps E0"): train the selected pairs,
+#             play them on the original (/tmp/ref/python), results under OUT/ablation (CELL_S, 560)
 #   compile   experiments.compile_split: the evaluation rollout's share of the compile (COMPILE_S, 200)
 #   curve     one E0 FetchPush run of CURVE_EPOCHS epochs, 5 seeds: its curves,
 #             metrics and summary                               (CURVE_S, 300)
@@ -86,6 +91,12 @@ for part in "$@"; do
     fidelity) timeout "${FIDELITY_S:-300}" python3 -m experiments.fidelity --out "$out/fidelity" --set ${FIDELITY_SET:-} ;;
     train) timeout "${TRAIN_S:-540}" python3 -m experiments.bench_train --out "$out" --parts "${TRAIN_PARTS:-sps,seeds,to90}" \
       --envs "${TRAIN_ENVS:-256,1024,4096}" ${TRAIN_ARGS:-} ;;
+    profile) timeout "${PROFILE_S:-400}" python3 -m experiments.bench_train --out "$out" --tag _profile --parts profile \
+      --envs "${PROFILE_ENVS:-256}" --profile-seeds "${PROFILE_SEEDS:-5}" --exps "${PROFILE_EXPS:-E0,E1,E2,E3}" \
+      --sps-cycles "${PROFILE_CYCLES:-2}" --repeats 2 \
+      --profile-tasks "${PROFILE_TASKS:-FetchPickAndPlace,FetchSlide}" ;;
+    cell) timeout "${CELL_S:-560}" python3 -m experiments.ablation ${CELL_ARGS:-} --original-python /tmp/ref/python \
+      --runs-dir /tmp/ablation-runs --results-dir "$out/ablation" ;;
     compile) timeout "${COMPILE_S:-200}" python3 -m experiments.compile_split --out "$out" ;;
     curve) timeout "${CURVE_S:-300}" python3 -m phes_jax.run --exp E0 --env FetchPush --epochs "${CURVE_EPOCHS:-10}" \
       --out /tmp/curve ${CURVE_ARGS:-} && mkdir -p "$out/curve" \
