@@ -3,7 +3,7 @@
 The epoch program holds two rollouts (training and evaluation), each with its
 own copy of the env step; this measures the evaluation's share on the current
 backend, at a small size (the program's structure, not its batch, sets the
-compile time). Writes ``OUT/compile_split_<platform>.json``.
+compile time). Writes ``OUT/compile_split_<impl>_<platform>.json``.
 
     python -m experiments.compile_split --out experiments/results
 """
@@ -46,10 +46,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--exp", default="E0", help="preset (default E0)")
     p.add_argument("--env", default="FetchPush", help="task (default FetchPush)")
+    p.add_argument("--impl", default="auto", choices=("auto", "jax", "warp"), help="physics (env.impl; default auto)")
     p.add_argument("--out", type=Path, required=True, help="folder for the JSON")
     args = p.parse_args()
     data = cfg.set_key(cfg.load_preset(args.exp), "env", args.env)
-    for key, value in SMALL.items():
+    for key, value in {**SMALL, "env.impl": args.impl}.items():
         data = cfg.set_key(data, key, value)
     config = cfg.from_dict(data)
     trainer = train.make_train(config)
@@ -60,6 +61,7 @@ def main() -> None:
         "jax": jax.__version__,
         "exp": args.exp,
         "env": args.env,
+        "physics": trainer.env.physics,
         "sizes": SMALL,
         "evaluate": measure(trainer.evaluate, state.agent, jax.random.PRNGKey(0)),
         "epoch": measure(trainer.epoch, state),
@@ -68,7 +70,7 @@ def main() -> None:
         k: result["evaluate"][k] / result["epoch"][k] for k in ("compile_s", "hlo_chars")
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"compile_split_{jax.devices()[0].platform}.json"
+    path = args.out / f"compile_split_{trainer.env.config.impl}_{jax.devices()[0].platform}.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
 
