@@ -13,6 +13,7 @@ import pytest
 
 from phes_jax import config as cfg
 from phes_jax import report, run, runlog
+from phes_jax.checkpoint import saved_epochs
 
 # A tiny E0 on PointReach whose epochs each take a noticeable moment (so a kill lands mid-run).
 TINY = [
@@ -241,3 +242,34 @@ def test_fetch_reach_on_warp_with_vmapped_seeds(tmp_path):
     rows = runlog.read_rows(out)
     assert [r["seed"] for r in rows] == [0, 1] and all(r["train/overflow"] == 0.0 for r in rows)
     assert rows[0]["train/env_steps"] == 2 * 50 and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]
+
+
+@pytest.mark.slow
+@pytest.mark.warp
+def test_a_warp_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path):
+    """Checkpoint and resume on MJX-Warp Data: a run killed in its second epoch, resumed, logs what an
+    uninterrupted run logs (the physics and the training are deterministic on the CPU)."""
+    argv = [
+        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
+        "--epochs", "2", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
+        "--checkpoint-every", "1", "--set", "network.hidden=16", "--set", "env.impl=warp", "--compile-cache", "off",
+    ]  # fmt: skip
+    reference = tmp_path / "whole"
+    proc = subprocess.run([*argv, "--out", str(reference)], capture_output=True, text=True, cwd=tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([*argv, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    deadline = time.time() + 600
+    while not saved_epochs(out / "checkpoints") and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the kill should land in the second epoch, before the run ends"
+    assert saved_epochs(out / "checkpoints") == [1] and {r["epoch"] for r in runlog.read_rows(out)} == {1}
+    resumed = subprocess.run([*argv, "--out", str(out), "--resume"], capture_output=True, text=True, cwd=tmp_path,
+                             timeout=900)  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming" in resumed.stderr
+    rows = runlog.read_rows(out)
+    assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in (1, 2) for s in (0, 1)]
+    assert learning_columns(rows) == learning_columns(runlog.read_rows(reference))
