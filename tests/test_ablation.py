@@ -373,7 +373,7 @@ REPS = 1000
 # final policies on MJX and on the original, per seed: E0 keeps its success, E1 loses more than a fifth
 TRANSFERS = {
     "E0": ([0.9, 0.8, 0.9, 1.0, 0.9], [0.9, 0.8, 0.8, 1.0, 0.9]),
-    "E1": ([1.0, 1.0, 0.9, 1.0, 1.0], [0.5, 0.6, 0.9, 0.7, 0.6]),  # change per seed (-.5 -.4 0 -.3 -.4): IQM -0.367
+    "E1": ([1.0, 1.0, 0.9, 1.0, 1.0], [0.6, 0.6, 0.9, 0.7, 0.7]),  # change per seed (-.4 -.4 0 -.3 -.3): IQM -0.333
 }
 
 
@@ -518,10 +518,11 @@ def test_report_transfer_table_and_findings(fabricated):
     e0, e1 = (next(r for r in rows if r[1] == name) for name in ("E0", "E1"))
     assert e0[2:4] == ["4", "100"] and e0[7:] == ["0 of 5", "mjx-warp |"]
     assert e1[4].startswith("1.000 [") and e1[5].startswith(f"{middle_three_mean(np.array(TRANSFERS['E1'][1])):.3f} [")
-    low, high, _ = exact_bootstrap_interval([-0.5, -0.4, 0.0, -0.3, -0.4], middle_three_mean)
-    assert e1[6] == f"-0.367 [{low:.3f}, {high:.3f}]" and e1[7] == "4 of 5"
+    low, high, margin = exact_bootstrap_interval([-0.4, -0.4, 0.0, -0.3, -0.3], middle_three_mean)
+    assert margin > 0.015 and e1[6] == f"-0.333 [{low:.3f}, {high:.3f}]" == "-0.333 [-0.400, -0.100]"
+    assert e1[7] == "4 of 5"  # 0.9 of 0.9 keeps more than four fifths
     assert "FetchPush E1 loses more than a fifth of its success on the original: mean over seeds 0.980 on MJX, " \
-           "0.660 on the original." in section  # fmt: skip
+           "0.700 on the original." in section  # fmt: skip
     assert "FetchPush E0 loses" not in section
     assert "Not played on the original yet: FetchPush E2." in section
 
