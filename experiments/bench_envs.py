@@ -45,6 +45,7 @@ PRESETS = {
     "iter4": {"iterations": 4, "ls_iterations": 8},
     "iter10": {"iterations": 10, "ls_iterations": 10},
     "elliptic": {"cone": "elliptic"},
+    "fixed_base": {"base": "fixed"},
     "sub10_iter10": {"n_substeps": 10, "timestep": 0.004, "iterations": 10, "ls_iterations": 10},
     "sub5_iter5_nofloor": {
         "n_substeps": 5,

@@ -171,7 +171,12 @@ def test_velocities_are_site_velocities_times_dt(task):
 
 # -- control fidelity -----------------------------------------------------------------------------
 def test_free_space_model_follows_the_original(task):
-    """The reimplemented MJCF, stepped by MuJoCo's C engine, follows the original's grip path to 5 mm."""
+    """The reimplemented MJCF, stepped by MuJoCo's C engine, follows the original's grip path to 0.1 mm.
+
+    The original MJCF itself, stepped by this MuJoCo (3.17; the recording is 3.11's), ends 0.047-0.062 mm
+    from its recorded paths; the same MJCF without the base's floor support, or with the base welded to
+    the world (``base="fixed"``), 0.25-1.2 mm.
+    """
     env = fetch_env(task)
     arrays, meta = reference()
     free = [n for n in fidelity.sequences(arrays, task) if n.startswith("free_")]
@@ -179,7 +184,18 @@ def test_free_space_model_follows_the_original(task):
     for name in free:
         path = fidelity.replay_mujoco(env, arrays, meta, name)
         dev = np.linalg.norm(path - _ref(task, f"{name}/grip"), axis=1)
-        assert dev.max() <= 5e-3, (name, dev.max())
+        assert dev.max() <= 1e-4, (name, dev.max())
+
+
+def test_a_fixed_base_drops_the_slides_and_the_floor_support():
+    floor, fixed = envs.make("FetchPush", impl="jax"), envs.make("FetchPush", impl="jax", base="fixed")
+    mf, mx = floor.fm.mj_model, fixed.fm.mj_model
+    assert (mx.nq, mx.nv, mx.npair) == (mf.nq - 3, mf.nv - 3, mf.npair - 1)
+    # the same place: the grip after the setup agrees to the setup's sensitivity, not to the 0.405 m slide
+    assert np.abs(fixed.fm.initial_grip - floor.fm.initial_grip).max() < 1e-3
+    arrays, meta = reference()
+    dev = np.linalg.norm(fidelity.replay_mujoco(fixed, arrays, meta, "free_sine") - _ref("FetchPush", "free_sine/grip"), axis=1)
+    assert 3e-4 < dev.max() < 3e-3  # the trade the option documents
 
 
 # The issue's bound. MJX without the C engine's weld reference term (envs.fetch.physics)

@@ -180,9 +180,10 @@ def test_an_undersized_contact_pool_is_counted_not_silent():
 
 
 # -- fidelity against the original (recorded runs) -----------------------------------------------------
-# MuJoCo C on this MJCF is itself 0.41-0.69 mm off the original's free-space paths (the reimplemented
-# model); MJX-Warp follows MuJoCo C far closer than that.
-FREE_SPACE_VS_ORIGINAL = 1e-3
+# MuJoCo C on this MJCF is 0.047-0.062 mm off the original's free-space paths (MuJoCo 3.17 against the
+# recording's 3.11), MJX-Warp 0.003-0.10 mm off MuJoCo C; the base welded to the world (base="fixed")
+# would put the paths 1.1 mm off.
+FREE_SPACE_VS_ORIGINAL = 2.5e-4
 FREE_SPACE_VS_C = 2.5e-4
 
 

@@ -44,7 +44,7 @@ from mujoco import mjx
 from envs.base import GoalEnv, State, Token, check_tokens, register, replace_config, require
 from envs.base import check_goal_box, check_heldout, region_xy
 from envs.fetch import physics
-from envs.fetch.model import CONES, GRIPPER_QUAT, PUCKS, FetchModel, Physics, build
+from envs.fetch.model import BASES, CONES, GRIPPER_QUAT, PUCKS, FetchModel, Physics, build
 
 PRECISIONS = ("highest", "high", "default")
 MAX_POS_DELTA = 0.05
@@ -86,8 +86,13 @@ class FetchConfig:
     tolerance (1e-8) is never met, so MJX would run all of them every substep,
     while 10 / 10 give the same fidelity numbers as 100 / 50 (FetchPush and
     FetchPickAndPlace, ``experiments/results/fidelity_iterations_cpu.json``) at
-    3.5x the speed. ``iterations``, ``ls_iterations``,
-    ``cone``, ``floor_contact``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
+    3.5x the speed. ``base`` is how the robot's base stands: ``"floor"`` (the
+    original: on its three damped slides, held up by a floor contact) or
+    ``"fixed"`` (welded to the world: 3 dofs and 4 always-active contacts fewer;
+    the free-space grip paths, stepped by MuJoCo C, then end 1.1-1.2 mm from the
+    original's instead of 0.05-0.06 mm, ``experiments/results/model_ablation_cpu.json``). ``iterations``, ``ls_iterations``,
+    ``cone``, ``floor_contact`` (the object's), ``base``, ``puck_sides`` and ``matmul_precision``
+    trade fidelity for speed.
     ``goal_box`` (``(x_min, x_max, y_min, y_max)`` in metres from the centre of the
     goal range, within ``[-target_range, target_range]``) restricts the training
     goals' xy to that box and holds the rest of the range out for evaluation;
@@ -113,6 +118,7 @@ class FetchConfig:
     ls_iterations: int = 10
     cone: str = "pyramidal"
     floor_contact: bool = True
+    base: str = "floor"
     puck: str = "auto"
     puck_sides: int = 16
     max_qvel: float = 1e3
@@ -135,6 +141,7 @@ class FetchConfig:
             f"{self.n_substeps} * {self.timestep}; set timestep={CONTROL_DT / self.n_substeps:g}",
         )
         require(self.cone in CONES, "cone", f"must be one of {sorted(CONES)}, got {self.cone!r}")
+        require(self.base in BASES, "base", f"must be one of {BASES}, got {self.base!r}")
         require(0.0 <= self.in_air_probability <= 1.0, "in_air_probability", "must lie in [0, 1]")
         require(self.max_in_air_height >= 0, "max_in_air_height", "must be >= 0")
         require(
@@ -162,6 +169,7 @@ class FetchConfig:
             ls_iterations=self.ls_iterations,
             cone=self.cone,
             floor_contact=self.floor_contact,
+            base=self.base,
             puck=self.puck,
             puck_sides=self.puck_sides,
         )
@@ -197,6 +205,7 @@ PHYSICS_FIELDS = (
     "ls_iterations",
     "cone",
     "floor_contact",
+    "base",
     "puck",
     "puck_sides",
     "max_qvel",

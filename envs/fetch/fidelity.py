@@ -152,10 +152,9 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
 def replay_mujoco(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, name: str) -> np.ndarray:
     """Replays sequence ``name`` on the same MJCF with MuJoCo's C engine (float64), in numpy.
 
-    The control law is the original's (mocap re-based on the gripper body, finger
-    ``ctrl = qpos + a``, blocked fingers pinned then a forward pass), so comparing
-    this path with the original measures the reimplemented *model*; comparing the
-    MJX env's path with it measures the *engine* (MJX against MuJoCo C).
+    Comparing this path with the original measures the reimplemented *model*;
+    comparing the MJX env's path with it measures the *engine* (MJX against
+    MuJoCo C).
 
     Returns:
       ``[T + 1, 3]`` grip-site path.
@@ -164,18 +163,39 @@ def replay_mujoco(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, name
     p = PREFIX[env.name]
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
+    return replay_c(m, d, arrays[f"{p}/{name}/actions"], fm.grip_site, fm.gripper_body, fm.finger_act,
+                    fm.finger_qpos_adr, env.config.block_gripper, env.config.n_substeps)  # fmt: skip
+
+
+def replay_c(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    actions: np.ndarray,
+    grip_site: int,
+    gripper_body: int,
+    finger_act: np.ndarray,
+    finger_qpos_adr: np.ndarray,
+    block_gripper: bool,
+    n_substeps: int,
+) -> np.ndarray:
+    """The original's control law on any Fetch MJCF, stepped by MuJoCo C from ``d``'s qpos/qvel: mocap
+    re-based on the gripper body, finger ``ctrl = qpos + a``, blocked fingers pinned then a forward pass.
+
+    Returns:
+      ``[T + 1, 3]`` grip-site path.
+    """
     mujoco.mj_forward(m, d)
-    path = [d.site_xpos[fm.grip_site].copy()]
-    for a in np.clip(arrays[f"{p}/{name}/actions"], -1.0, 1.0):
-        if fm.finger_act.size:
-            d.ctrl[fm.finger_act] = d.qpos[fm.finger_qpos_adr] + (0.0 if env.config.block_gripper else a[3])
-        d.mocap_pos[0] = d.xpos[fm.gripper_body] + a[:3] * MAX_POS_DELTA
-        d.mocap_quat[0] = d.xquat[fm.gripper_body] + np.asarray(GRIPPER_QUAT)
-        mujoco.mj_step(m, d, nstep=env.config.n_substeps)
-        if env.config.block_gripper:
-            d.qpos[fm.finger_qpos_adr] = 0.0
+    path = [d.site_xpos[grip_site].copy()]
+    for a in np.clip(actions, -1.0, 1.0):
+        if len(finger_act):
+            d.ctrl[finger_act] = d.qpos[finger_qpos_adr] + (0.0 if block_gripper else a[3])
+        d.mocap_pos[0] = d.xpos[gripper_body] + a[:3] * MAX_POS_DELTA
+        d.mocap_quat[0] = d.xquat[gripper_body] + np.asarray(GRIPPER_QUAT)
+        mujoco.mj_step(m, d, nstep=n_substeps)
+        if block_gripper:
+            d.qpos[finger_qpos_adr] = 0.0
             mujoco.mj_forward(m, d)
-        path.append(d.site_xpos[fm.grip_site].copy())
+        path.append(d.site_xpos[grip_site].copy())
     return np.asarray(path)
 
 

@@ -26,11 +26,20 @@ OBJECT_QPOS0 = {
     "pick_and_place.xml": (1.25, 0.53, 0.4, 1.0, 0.0, 0.0, 0.0),
     "slide.xml": (1.7, 1.1, 0.41, 1.0, 0.0, 0.0, 0.0),
 }
+# The original's initial qpos of the base slides (robot0:slide0..2), per task file.
+BASE_QPOS0 = {
+    "reach.xml": (0.4049, 0.48, 0.0),
+    "push.xml": (0.405, 0.48, 0.0),
+    "pick_and_place.xml": (0.405, 0.48, 0.0),
+    "slide.xml": (0.05, 0.48, 0.0),
+}
+BASE_SLIDES = ("robot0:slide0", "robot0:slide1", "robot0:slide2")
 GRIPPER_SETUP_OFFSET = np.array([-0.498, 0.005, -0.431])
 GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
 SETUP_STEPS = 10
 CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 PUCKS = ("cylinder", "prism")
+BASES = ("floor", "fixed")
 
 _G = mujoco.mjtGeom
 # The most contacts MuJoCo Warp's narrow phase (3.17) writes for one geom pair, by the pair's
@@ -70,6 +79,7 @@ class Physics:
     ls_iterations: int
     cone: str
     floor_contact: bool
+    base: str
     puck: str
     puck_sides: int
 
@@ -122,7 +132,15 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
         geom.meshname = "puck"
     if not physics.floor_contact:
         for pair in list(spec.pairs):
-            if "floor0" in (pair.geomname1, pair.geomname2):
+            if {pair.geomname1, pair.geomname2} == {"object0", "floor0"}:
+                spec.delete(pair)
+    if physics.base == "fixed":
+        for name in BASE_SLIDES:
+            spec.delete(spec.joint(name))
+        base = spec.body("robot0:base_link")
+        base.pos = np.asarray(base.pos) + np.asarray(BASE_QPOS0[xml])
+        for pair in list(spec.pairs):
+            if "robot0:base_link" in (pair.geomname1, pair.geomname2):
                 spec.delete(pair)
     model = spec.compile()
     model.opt.timestep = physics.timestep
@@ -152,8 +170,8 @@ def _id(model, kind, name) -> int:
 def build(xml: str, physics: Physics, gripper_extra_height: float) -> FetchModel:
     """Compiles ``assets/xml`` and replays the original's arm setup.
 
-    The setup (gymnasium-robotics ``MujocoFetchEnv._env_setup``): object joint
-    at the original's initial qpos, forward, mocap to the grip site plus
+    The setup (gymnasium-robotics ``MujocoFetchEnv._env_setup``): base slides
+    and object joint at the original's initial qpos, forward, mocap to the grip site plus
     ``[-0.498, 0.005, -0.431 + gripper_extra_height]`` with quaternion
     ``[1, 0, 1, 0]``, 10 control steps. Its final qpos/qvel is the reset state.
     """
@@ -161,6 +179,9 @@ def build(xml: str, physics: Physics, gripper_extra_height: float) -> FetchModel
     data = mujoco.MjData(model)
     has_object = xml in OBJECT_QPOS0
     obj_joint = _id(model, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")
+    if physics.base == "floor":
+        for name, q in zip(BASE_SLIDES, BASE_QPOS0[xml]):
+            data.qpos[model.jnt_qposadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]] = q
     if has_object:
         adr = model.jnt_qposadr[obj_joint]
         data.qpos[adr : adr + 7] = OBJECT_QPOS0[xml]

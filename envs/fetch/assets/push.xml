@@ -11,9 +11,7 @@
       <site name="target0" pos="0 0 0.5" size="0.02 0.02 0.02" rgba="1 0 0 1" type="sphere"/>
     </body>
     <body mocap="true" name="robot0:mocap" pos="0 0 0"/>
-    <body name="robot0:base_mount" pos="0.405 0.48 0">
-      <include file="robot.xml"/>
-    </body>
+    <include file="robot.xml"/>
     <body pos="1.3 0.75 0.2" name="table0">
       <geom name="table0" size="0.25 0.35 0.2" type="box" mass="2000" material="table_mat"/>
     </body>
@@ -28,6 +26,7 @@
        contacts: condim and friction the max of the two geoms, margin the max, solref and
        solimp the mean (solmix 1). Object-table and object-floor use the defaults. -->
   <contact>
+    <pair geom1="robot0:base_link" geom2="floor0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>

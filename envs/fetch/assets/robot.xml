@@ -1,22 +1,50 @@
 <!-- The Fetch arm of gymnasium-robotics 1.4.2 assets/fetch/robot.xml, reimplemented:
      - kinematic chain, joint axes/ranges/damping/armature/stiffness and inertials copied verbatim;
-     - the base slides (damping 1e11) and head joints never move in these tasks and are
-       fixed: the base is placed by the including task file (the original's slide qpos);
-       the head, cameras, e-stop and laser bodies do not act on the arm and are left out;
+     - the base keeps its three slides (damping 1e11) and rests on the floor through one
+       collision box, robot0:base_link, whose bottom face has the four lowest points of
+       the original's base mesh (the points MuJoCo C touches the floor with). The base
+       hardly moves (under 1e-6 m an episode), but the constraint solver sees the
+       floor-supported base: without that support the grip path ends 0.25-0.7 mm from
+       the original's (MuJoCo C on the original MJCF, the support removed), with it
+       0.05 mm. The task file puts the base where the original's initial_qpos of the
+       slides does (envs/fetch/model.py, BASE_QPOS0);
+     - the head, e-stop, laser and fixed-torso bodies keep their inertials (the torso's
+       13.3 kg and the head's 3.2 kg load the base and the torso lift) but no geoms; the
+       head joints are fixed (the original without them replays its recorded runs
+       unchanged); the cameras (massless) are left out;
      - the torso lift joint stays: its qpos0 (0) lies below its range, so the limit lifts
        it ~6 mm per episode in the original, and the gripper, whose mocap target is
        re-based on its own pose every step, drifts with it;
      - link meshes become boxes of the meshes' bounding boxes (visual only, group 1);
      - the finger boxes are the original's collision geoms, unchanged.
-     Include inside a body placed at the original base position. -->
+     Include in the worldbody, as the original does. -->
 <mujoco>
   <body childclass="robot0:fetch" name="robot0:base_link" pos="0.2869 0.2641 0">
+    <joint armature="0.0001" axis="1 0 0" damping="1e+11" name="robot0:slide0" pos="0 0 0" type="slide"/>
+    <joint armature="0.0001" axis="0 1 0" damping="1e+11" name="robot0:slide1" pos="0 0 0" type="slide"/>
+    <joint armature="0.0001" axis="0 0 1" damping="1e+11" name="robot0:slide2" pos="0 0 0" type="slide"/>
     <inertial diaginertia="1.2869 1.2236 0.9868" mass="70.1294" pos="-0.0036 0 0.0014" quat="0.7605 -0.0133 -0.0061 0.6491"/>
     <geom class="robot0:visual" pos="0.001863 0 0.1818" quat="0.0001979 0.6898 8.133e-05 0.724" size="0.1896 0.2642 0.2916"/>
+    <geom name="robot0:base_link" pos="-0.02199 0.000535 0.05000082" size="0.188 0.123365 0.05"/>
+    <body name="robot0:estop_link" pos="-0.1246 0.2389 0.3113" quat="0.7071 0.7071 0 0">
+      <inertial diaginertia="0 0 0" mass="0.002" pos="0.0024 -0.0033 0.0067" quat="0.3774 -0.1814 0.1375 0.8977"/>
+    </body>
+    <body name="robot0:laser_link" pos="0.235 0 0.2878" quat="0 1 0 0">
+      <inertial diaginertia="0 0 0" mass="0.0083" pos="-0.0306 0.0007 0.0552" quat="0.5878 0.5378 -0.4578 0.3945"/>
+    </body>
+    <body name="robot0:torso_fixed_link" pos="-0.0869 0 0.3774">
+      <inertial diaginertia="0.3865 0.3394 0.1009" mass="13.2775" pos="-0.0722 0.0057 0.2656" quat="0.9995 0.0249 0.0177 0.011"/>
+    </body>
     <body name="robot0:torso_lift_link" pos="-0.0869 0 0.3774">
       <inertial diaginertia="0.3365 0.3354 0.0943" mass="10.7796" pos="-0.0013 -0.0009 0.2935" quat="0.9993 -0.0006 0.0336 0.0185"/>
       <joint axis="0 0 1" limited="true" damping="1e+07" name="robot0:torso_lift_joint" range="0.0386 0.3861" type="slide"/>
       <geom class="robot0:visual" pos="-0.007789 0 0.315" quat="0.9997 0.0006052 0.02272 -0.0007462" size="0.1845 0.1711 0.2941"/>
+      <body name="robot0:head_pan_link" pos="0.0531 0 0.603">
+        <inertial diaginertia="0.0185 0.0128 0.0095" mass="2.2556" pos="0.0321 0.0161 0.039" quat="0.5148 0.5451 -0.453 0.4823"/>
+        <body name="robot0:head_tilt_link" pos="0.1425 0 0.058">
+          <inertial diaginertia="0.0063 0.0059 0.0014" mass="0.9087" pos="0.0081 0.0025 0.0113" quat="0.6458 0.66 -0.274 0.2689"/>
+        </body>
+      </body>
       <body name="robot0:shoulder_pan_link" pos="0.1195 0 0.3486">
         <inertial diaginertia="0.009 0.0086 0.0041" mass="2.5587" pos="0.0927 -0.0056 0.0564" quat="-0.1364 0.7624 -0.1562 0.613"/>
         <joint axis="0 0 1" limited="true" name="robot0:shoulder_pan_joint" range="-1.6056 1.6056"/>
