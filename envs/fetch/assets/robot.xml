@@ -1,13 +1,12 @@
 <!-- The Fetch arm of gymnasium-robotics 1.4.2 assets/fetch/robot.xml, reimplemented:
      - kinematic chain, joint axes/ranges/damping/armature/stiffness and inertials copied verbatim;
      - the base keeps its three slides (damping 1e11) and rests on the floor through one
-       collision box, robot0:base_link, whose bottom face has the four lowest points of
-       the original's base mesh (the points MuJoCo C touches the floor with). The base
-       hardly moves (under 1e-6 m an episode), but the constraint solver sees the
-       floor-supported base: without that support the grip path ends 0.25-0.7 mm from
-       the original's (MuJoCo C on the original MJCF, the support removed), with it
-       0.05 mm. The task file puts the base where the original's initial_qpos of the
-       slides does (envs/fetch/model.py, BASE_QPOS0);
+       collision box, robot0:base_link (group 3, not drawn), whose bottom face has the
+       four lowest points of the original's base mesh (where MuJoCo C touches the floor).
+       The base hardly moves (under 1e-6 m an episode), but the constraint solver sees
+       the floor-supported base: without that support the original's grip paths end
+       0.24-0.71 mm from its recording, with it 0.05 mm (experiments/model_ablation.py).
+       envs/fetch/model.py puts the slides at the original's initial_qpos (BASE_QPOS0);
      - the head, e-stop, laser and fixed-torso bodies keep their inertials (the torso's
        13.3 kg and the head's 3.2 kg load the base and the torso lift) but no geoms; the
        head joints are fixed (the original without them replays its recorded runs
@@ -25,7 +24,7 @@
     <joint armature="0.0001" axis="0 0 1" damping="1e+11" name="robot0:slide2" pos="0 0 0" type="slide"/>
     <inertial diaginertia="1.2869 1.2236 0.9868" mass="70.1294" pos="-0.0036 0 0.0014" quat="0.7605 -0.0133 -0.0061 0.6491"/>
     <geom class="robot0:visual" pos="0.001863 0 0.1818" quat="0.0001979 0.6898 8.133e-05 0.724" size="0.1896 0.2642 0.2916"/>
-    <geom name="robot0:base_link" pos="-0.02199 0.000535 0.05000082" size="0.188 0.123365 0.05"/>
+    <geom name="robot0:base_link" group="3" pos="-0.02199 0.000535 0.05000082" size="0.188 0.123365 0.05"/>
     <body name="robot0:estop_link" pos="-0.1246 0.2389 0.3113" quat="0.7071 0.7071 0 0">
       <inertial diaginertia="0 0 0" mass="0.002" pos="0.0024 -0.0033 0.0067" quat="0.3774 -0.1814 0.1375 0.8977"/>
     </body>
