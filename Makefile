@@ -24,8 +24,9 @@ test-fidelity: install
 test-quick: install reference-venv
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
-# FetchReach on MJX-Warp: on a 2-core CPU an epoch of the CPU default compiles in ~15 s and runs in ~80 s
-# (on MJX-JAX: minutes, and over 10 minutes), so its 6 epochs fit in 10 minutes; on a GPU, the full preset.
+# FetchReach on MJX-Warp: on a 2-core CPU the epoch of the CPU default compiles in ~13 s and runs in ~60 s
+# (2 cycles of 20 envs: Warp's CPU kernels cost per call, hardly per env; on MJX-JAX: minutes per epoch), so
+# its 6 epochs take ~6.5 minutes; on a GPU, the full preset.
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 

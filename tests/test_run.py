@@ -98,7 +98,7 @@ def test_dry_run_prints_the_resolved_config_and_says_cpu(capsys):
     out = capsys.readouterr()
     assert "running on the CPU with the small CPU default" in out.err
     assert "replay.alpha = 0.3  (traced)" in out.out
-    assert "num_envs = 8" in out.out  # the CPU default
+    assert "num_envs = 20" in out.out  # the CPU default
 
 
 def cli(out, *extra, cache):
