@@ -31,14 +31,11 @@ import mujoco
 import numpy as np
 
 import envs
-from envs.fetch import fidelity
-from envs.fetch.model import BASE_QPOS0, BASE_SLIDES
+from envs.fetch import fidelity, model
 from phes_jax import evaluate
 
 TASKS = {"FetchReach": "reach.xml", "FetchPush": "push.xml", "FetchSlide": "slide.xml", "FetchPickAndPlace": "pick_and_place.xml"}
 FINGERS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
-# the bottom face of this project's base box (envs/fetch/assets/robot.xml), in the base body's frame
-BASE_BOX = {"size": (0.188, 0.123365, 0.05), "pos": (-0.02199, 0.000535, 0.05000082)}
 
 
 def _exclude_base_floor(spec: mujoco.MjSpec) -> None:
@@ -56,20 +53,19 @@ def _no_floor(spec: mujoco.MjSpec, xml: str) -> None:
 
 
 def _welded(spec: mujoco.MjSpec, xml: str) -> None:
-    for j in BASE_SLIDES:
-        spec.delete(spec.joint(j))
-    base = spec.body("robot0:base_link")
-    base.pos = np.asarray(base.pos) + np.asarray(BASE_QPOS0[xml])
+    model.weld_base(spec, xml)
     _exclude_base_floor(spec)
 
 
 def _box_base(spec: mujoco.MjSpec, xml: str) -> None:
+    """The base mesh becomes this project's base box (size and place read from its MJCF)."""
     for g in spec.geoms:
         if g.name.startswith("robot0:") and "finger" not in g.name and g.name != "robot0:base_link":
             g.contype = g.conaffinity = 0
+    box = mujoco.MjSpec.from_file(str(model.ASSETS / xml)).geom("robot0:base_link")
     g = spec.geom("robot0:base_link")
     g.type, g.meshname = mujoco.mjtGeom.mjGEOM_BOX, ""
-    g.size, g.pos, g.quat = BASE_BOX["size"], BASE_BOX["pos"], (1.0, 0.0, 0.0, 0.0)
+    g.size, g.pos, g.quat = box.size, box.pos, box.quat
 
 
 VARIANTS: dict[str, Callable[[mujoco.MjSpec, str], None] | None] = {
@@ -79,6 +75,15 @@ VARIANTS: dict[str, Callable[[mujoco.MjSpec, str], None] | None] = {
     "original, base welded to the world": _welded,
     "original, base box, other meshes not colliding": _box_base,
 }
+
+
+def original_assets(original_python: Path) -> Path:
+    """The original's Fetch asset folder, in the side environment of ``original_python``."""
+    found = subprocess.run(
+        [str(original_python), "-c", "import gymnasium_robotics, os; print(os.path.dirname(gymnasium_robotics.__file__))"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return Path(found.stdout.strip().splitlines()[-1]) / "envs" / "assets" / "fetch"
 
 
 def original_model(assets: Path, xml: str, change: Callable | None) -> mujoco.MjModel:
@@ -95,18 +100,12 @@ def replay_original(m: mujoco.MjModel, task: str, arrays: dict, meta: dict) -> d
     """Max grip deviation (mm) of each recorded run of ``task`` on the original-layout model ``m``."""
     p = fidelity.PREFIX[task]
     info = meta["tasks"][p]
-    ref_q = dict(zip(info["joint_names"], info["joint_qposadr"]))
-    ref_v = dict(zip(info["joint_names"], info["joint_dofadr"]))
     fingers = np.array([m.joint(j).qposadr[0] for j in FINGERS])
     act = np.array([m.actuator(j).id for j in FINGERS]) if m.nu else np.zeros(0, int)
     out = {}
     for name in fidelity.sequences(arrays, task):
         d = mujoco.MjData(m)
-        for j in range(m.njnt):
-            nq, nv = (7, 6) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else (1, 1)
-            jn = m.joint(j).name
-            d.qpos[m.jnt_qposadr[j] : m.jnt_qposadr[j] + nq] = arrays[f"{p}/{name}/start_qpos"][ref_q[jn] : ref_q[jn] + nq]
-            d.qvel[m.jnt_dofadr[j] : m.jnt_dofadr[j] + nv] = arrays[f"{p}/{name}/start_qvel"][ref_v[jn] : ref_v[jn] + nv]
+        fidelity.map_joints(m, info, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"], d.qpos, d.qvel)
         path = fidelity.replay_c(m, d, arrays[f"{p}/{name}/actions"], m.site("robot0:grip").id,
                                  m.body("robot0:gripper_link").id, act, fingers, info["block_gripper"], info["n_substeps"])  # fmt: skip
         out[name] = float(np.linalg.norm(path - arrays[f"{p}/{name}/grip"], axis=1).max() * 1e3)
@@ -131,11 +130,7 @@ def main() -> None:
     args = p.parse_args()
     if not Path(args.original_python).is_file():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")
-    found = subprocess.run(
-        [args.original_python, "-c", "import gymnasium_robotics, os; print(os.path.dirname(gymnasium_robotics.__file__))"],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    assets = Path(found.stdout.strip().splitlines()[-1]) / "envs" / "assets" / "fetch"
+    assets = original_assets(Path(args.original_python))
     arrays, meta = fidelity.load_reference()
     rows: dict[str, dict[str, dict[str, float]]] = {}
     for label, change in VARIANTS.items():

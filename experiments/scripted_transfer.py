@@ -37,6 +37,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 import envs
 from phes_jax import evaluate
@@ -131,19 +132,11 @@ def play_mjx(task: str, controller: Callable, episodes: int, impl: str, seed: in
     return np.asarray(success, np.float64), np.asarray(final, np.float64)
 
 
-def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion."""
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
-
-
 def difference_interval(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """Newcombe's 95% interval (hybrid Wilson score) of ``mean(a) - mean(b)`` for two independent 0/1 samples;
     unlike the normal interval it keeps its width when a proportion is 0 or 1."""
     pa, pb = a.mean(), b.mean()
-    (la, ua), (lb, ub) = wilson(a.sum(), len(a)), wilson(b.sum(), len(b))
+    (la, ua), (lb, ub) = (stats.binomtest(int(x.sum()), len(x)).proportion_ci(0.95, method="wilson") for x in (a, b))
     d = pa - pb
     return float(d - np.hypot(pa - la, ub - pb)), float(d + np.hypot(ua - pa, pb - lb))
 
@@ -169,10 +162,11 @@ def main() -> None:
         mjx, mjx_final = play_mjx(task, controller, args.episodes, args.impl)
         mjx_s = time.perf_counter() - t
         act = jax.jit(jax.vmap(controller))
+        env = envs.make(task, impl=args.impl)
         original = evaluate.play_original(
             Path(args.original_python), f"{task}-{evaluate.ORIGINAL_VERSION}", np.arange(args.episodes),
             lambda o, g: np.asarray(act(jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32))),
-            args.workers, envs.make(task, impl=args.impl).episode_length, progress=False,
+            args.workers, env.episode_length, progress=False,
         )  # fmt: skip
         low, high = difference_interval(original.success, mjx)
         result["tasks"][task] = {
@@ -181,7 +175,7 @@ def main() -> None:
             "mjx_seconds": round(mjx_s, 1), "original_seconds": round(original.seconds, 1),
             "original_versions": original.header["versions"],
         }  # fmt: skip
-        if envs.make(task, impl=args.impl).config.has_object:
+        if env.config.has_object:
             result["tasks"][task]["final_abs_yaw"] = {"mjx": yaw_stats(mjx_final), "original": yaw_stats(original.final)}
         path.write_text(json.dumps(result, indent=2) + "\n")
         r = result["tasks"][task]

@@ -90,9 +90,9 @@ class FetchConfig:
     original: on its three damped slides, held up by a floor contact) or
     ``"fixed"`` (welded to the world: 3 dofs and 4 always-active contacts fewer;
     the free-space grip paths, stepped by MuJoCo C, then end 1.1-1.2 mm from the
-    original's instead of 0.05-0.06 mm, ``experiments/results/model_ablation_cpu.json``). ``iterations``, ``ls_iterations``,
-    ``cone``, ``floor_contact`` (the object's), ``base``, ``puck_sides`` and ``matmul_precision``
-    trade fidelity for speed.
+    original's instead of 0.05-0.06 mm, ``experiments/results/model_ablation_cpu.json``).
+    ``iterations``, ``ls_iterations``, ``cone``, ``floor_contact`` (the object's),
+    ``base``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
     ``goal_box`` (``(x_min, x_max, y_min, y_max)`` in metres from the centre of the
     goal range, within ``[-target_range, target_range]``) restricts the training
     goals' xy to that box and holds the rest of the range out for evaluation;

@@ -45,18 +45,24 @@ def sequences(arrays: dict[str, np.ndarray], task: str) -> list[str]:
 
 def map_state(env: FetchEnv, meta: dict, qpos_ref: np.ndarray, qvel_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Maps the original's qpos/qvel onto the MJX model by joint name."""
-    info = meta["tasks"][PREFIX[env.name]]
+    qpos, qvel = env.fm.qpos0.copy(), env.fm.qvel0.copy()
+    map_joints(env.fm.mj_model, meta["tasks"][PREFIX[env.name]], qpos_ref, qvel_ref, qpos, qvel)
+    return qpos, qvel
+
+
+def map_joints(
+    m: mujoco.MjModel, info: dict, qpos_ref: np.ndarray, qvel_ref: np.ndarray, qpos: np.ndarray, qvel: np.ndarray
+) -> None:
+    """Writes the original's qpos/qvel (its joint layout: ``info``, a task of the reference metadata) into
+    ``qpos``/``qvel`` of model ``m``, joint by joint by name; every joint of ``m`` must be in the original."""
     ref_q = dict(zip(info["joint_names"], info["joint_qposadr"]))
     ref_v = dict(zip(info["joint_names"], info["joint_dofadr"]))
-    m = env.fm.mj_model
-    qpos, qvel = env.fm.qpos0.copy(), env.fm.qvel0.copy()
     width = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6), int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}
     for j in range(m.njnt):
         nq, nv = width.get(int(m.jnt_type[j]), (1, 1))
         name = m.joint(j).name
         qpos[m.jnt_qposadr[j] : m.jnt_qposadr[j] + nq] = qpos_ref[ref_q[name] : ref_q[name] + nq]
         qvel[m.jnt_dofadr[j] : m.jnt_dofadr[j] + nv] = qvel_ref[ref_v[name] : ref_v[name] + nv]
-    return qpos, qvel
 
 
 def state_at(env: FetchEnv, qpos: jax.Array, qvel: jax.Array, goal: jax.Array) -> State:

@@ -135,19 +135,25 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
             if {pair.geomname1, pair.geomname2} == {"object0", "floor0"}:
                 spec.delete(pair)
     if physics.base == "fixed":
-        for name in BASE_SLIDES:
-            spec.delete(spec.joint(name))
-        base = spec.body("robot0:base_link")
-        base.pos = np.asarray(base.pos) + np.asarray(BASE_QPOS0[xml])
-        for pair in list(spec.pairs):
-            if "robot0:base_link" in (pair.geomname1, pair.geomname2):
-                spec.delete(pair)
+        weld_base(spec, xml)
     model = spec.compile()
     model.opt.timestep = physics.timestep
     model.opt.iterations = physics.iterations
     model.opt.ls_iterations = physics.ls_iterations
     model.opt.cone = CONES[physics.cone]
     return model
+
+
+def weld_base(spec: mujoco.MjSpec, xml: str) -> None:
+    """Welds the robot's base to the world where the original's initial slide qpos puts it: the slides and
+    any explicit pair of the base's geom are removed (``env.base="fixed"``)."""
+    for name in BASE_SLIDES:
+        spec.delete(spec.joint(name))
+    base = spec.body("robot0:base_link")
+    base.pos = np.asarray(base.pos) + np.asarray(BASE_QPOS0[xml])
+    for pair in list(spec.pairs):
+        if "robot0:base_link" in (pair.geomname1, pair.geomname2):
+            spec.delete(pair)
 
 
 def _dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
