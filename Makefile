@@ -3,7 +3,6 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
-SHARED ?= ../shared
 
 .PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv fidelity ablation ablation-report gpu-bundle
 
@@ -69,7 +68,7 @@ ablation-report: install
 # carry: .gpu/site.tgz (this project's physics packages), .gpu/ref.tgz (the original, for bench_envs) and
 # .gpu/warp/p00..p02 (warp-lang 1.18.0, MJX-Warp's runtime: its 149 MB wheel, less the CPU JIT, with
 # warp.so xz-compressed, in three parts of 28 MB that go with three consecutive device calls;
-# $(SHARED)/gpu/warp-parts.sh, about 8 minutes once, then cached). experiments/gpu_benchmarks.sh
+# experiments/gpu/warp-parts.sh, about 8 minutes once, then cached). experiments/gpu_benchmarks.sh
 # unpacks and installs them; its header gives the order of the calls. The MuJoCo viewer (experimental/), MJX's test data and the
 # asset trees of non-Fetch robots are left out to fit the carry limit (gymnasium_robotics imports pettingzoo
 # for its multi-agent envs at import time, so it travels too).
@@ -83,4 +82,4 @@ gpu-bundle:
 	rm -rf .gpu/site/mujoco/experimental .gpu/site/mujoco/mjx/test_data .gpu/ref/mujoco/experimental
 	cd .gpu/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
 	tar czf .gpu/site.tgz -C .gpu/site . && tar czf .gpu/ref.tgz -C .gpu/ref . && rm -rf .gpu/site .gpu/ref
-	bash $(SHARED)/gpu/warp-parts.sh .gpu/warp 3
+	bash experiments/gpu/warp-parts.sh .gpu/warp 3
