@@ -1,7 +1,7 @@
 """The E0-E3 ablation grid: one ``phes_jax.run`` process per (task, experiment), results copied for the report.
 
     python -m experiments.ablation [--grid experiments/ablation.json] [--tasks FetchPush,FetchSlide]
-        [--exps E0,E2] [--controls E1-alpha0,baselines] [--only main|controls] [--dry-run]
+        [--exps E0,E2] [--controls E1-alpha0,baselines] [--only main|controls] [--budget MINUTES] [--dry-run]
 
 The grid file (``experiments/ablation.json``) names the seeds, the main
 experiments (presets ``E0`` ... ``E3``), the settings of each task (config keys,
@@ -28,6 +28,17 @@ its ``transfer.json`` lands beside the rest; a done pair that lacks one gets it
 from its run folder. ``--no-transfer`` leaves the transfer out (the report then
 lists it as not run).
 
+``--budget MINUTES`` runs only what fits that much GPU time by the cost model
+(``experiments.cost`` and the committed profile record): the owed pairs (not
+done, not stale) in the grid's ``order`` (the main experiments of its listed
+tasks first, then the controls, then the rest); a pair longer than what is left
+trains the whole epochs that fit (``phes_jax.run --stop-after``) and resumes
+from its checkpoint in the next ``--budget`` run on the same run folders. It
+prints the plan, each run's measured minutes against its estimate (flagged when
+they differ by more than a fifth, as are done pairs trained on the profile's
+card), and what is still owed, with the minutes of each; with ``--dry-run`` the
+plan only.
+
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
 without either, everything runs; naming one group leaves the other out unless
@@ -43,6 +54,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -51,6 +63,7 @@ from envs.fetch import TASKS as FETCH_TASKS
 from phes_jax import config as cfg
 from experiments import cost
 from phes_jax import evaluate, run, runfolder, runlog
+from phes_jax.checkpoint import latest_epoch
 
 PROG = "experiments.ablation"
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +80,10 @@ ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
 TEST_EPISODES_PER_WORKER = 20
 CAPACITY_PER_WORKER = 1_000_000
-GRID_KEYS = {"description", "seeds", "experiments", "tasks", "controls"}
+GRID_KEYS = {"description", "seeds", "experiments", "tasks", "controls", "order"}
+ORDER_KEYS = {"tasks", "experiments"}
+# where an estimate and the measured minutes disagree by more than this share, the driver says so
+ESTIMATE_TOLERANCE = 0.2
 CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings"}
 TODO, RESUME, DONE, STALE = "todo", "resume", "done", "stale"
 
@@ -123,6 +139,9 @@ class Grid:
       tasks: ``(task, ((config key, value), ...))`` in the file's order.
       controls: the controls in the file's order.
       description: the file's description.
+      order: ``(tasks, experiments)``: the order ``--budget`` runs the pairs in (``ordered``): the main
+        experiments of these tasks first, task by task, the experiments in this order; then the controls; then
+        the main experiments of the other tasks. Default: the file's order of tasks and experiments.
     """
 
     seeds: int
@@ -130,6 +149,7 @@ class Grid:
     tasks: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]
     controls: tuple[Control, ...]
     description: str = ""
+    order: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
 
     @property
     def task_names(self) -> list[str]:
@@ -245,7 +265,42 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
         tasks=tuple((task, _settings(s, f"grid: task {task!r}")) for task, s in tasks.items()),
         controls=tuple(controls),
         description=str(data.get("description", "")),
+        order=_order(data.get("order", {}), list(tasks), experiments),
     )
+
+
+def _order(data: Any, tasks: list[str], experiments: list[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The grid's ``order`` field: ``(tasks first, experiment order)``; see ``Grid``."""
+    if not isinstance(data, Mapping) or set(data) - ORDER_KEYS:
+        raise cfg.ConfigError(f"grid: 'order' must be a mapping with keys {sorted(ORDER_KEYS)}, got {data!r}")
+    first = _names(data.get("tasks", []), "grid: 'order' 'tasks'")
+    exps = _names(data.get("experiments", experiments), "grid: 'order' 'experiments'")
+    for names, valid, what in ((first, tasks, "tasks"), (exps, experiments, "experiments")):
+        unknown = [n for n in names if n not in valid]
+        if unknown or len(set(names)) < len(names):
+            raise cfg.ConfigError(
+                f"grid: 'order' '{what}' must name grid {what} at most once each ({valid}), got {names}"
+            )
+    if sorted(exps) != sorted(experiments):
+        raise cfg.ConfigError(f"grid: 'order' 'experiments' must list every main experiment {experiments}, got {exps}")
+    return tuple(first), tuple(exps)
+
+
+def ordered(grid: Grid, selected: Sequence[Job]) -> list[Job]:
+    """``selected`` in the grid's run order (``Grid.order``)."""
+    first, exps = grid.order
+    exps = exps or grid.experiments
+    tasks = grid.task_names
+    controls = [c.name for c in grid.controls]
+
+    def rank(job: Job) -> tuple:
+        if job.group == CONTROL:
+            return (1, controls.index(job.name), tasks.index(job.task))
+        if job.task in first:
+            return (0, first.index(job.task), exps.index(job.name))
+        return (2, tasks.index(job.task), exps.index(job.name))
+
+    return sorted(selected, key=rank)
 
 
 def load_grid(path: Path = GRID) -> Grid:
@@ -392,21 +447,48 @@ def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfe
     return subprocess.run(command).returncode
 
 
-def execute(
-    job: Job, runs_dir: Path, results_dir: Path, resume: bool, transfer: Transfer | None, python: str = sys.executable
-) -> int:
-    """Runs one job, copies its results and, for an attention network, its attention weights, then plays its
-    policies on the original envs (``transfer``, for the jobs that ``transfers``; None: not).
+def epochs_logged(folder: Path) -> int:
+    """The last epoch in a run folder's metrics (0: none yet)."""
+    return max((int(r["epoch"]) for r in runlog.read_rows(folder)), default=0)
 
-    Returns:
-      The exit status of ``phes_jax.run`` (or of the first later step that failed).
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """What ``execute`` did.
+
+    Attributes:
+      status: the exit status of ``phes_jax.run`` (or of the first later step that failed).
+      train_s: wall seconds of the ``phes_jax.run`` process.
+      finished: whether the run trained its last epoch (False: ``stop_after`` paused it; resume it later).
     """
+
+    status: int
+    train_s: float
+    finished: bool
+
+
+def execute(
+    job: Job,
+    runs_dir: Path,
+    results_dir: Path,
+    resume: bool,
+    transfer: Transfer | None,
+    python: str = sys.executable,
+    stop_after: int | None = None,
+) -> Outcome:
+    """Runs one job (``stop_after``: at most that many epochs of it, then a checkpoint), and once it has trained
+    its last epoch copies its results and, for an attention network, its attention weights, then plays its
+    policies on the original envs (``transfer``, for the jobs that ``transfers``; None: not)."""
     out = job.folder(runs_dir)
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
+    command += ["--stop-after", str(stop_after)] if stop_after is not None else []
     print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
+    started = time.perf_counter()
     status = subprocess.run(command).returncode
-    if status != 0:
-        return status
+    train_s = time.perf_counter() - started
+    finished = status == 0 and epochs_logged(out) >= resolve(job).epochs
+    if not finished:
+        return Outcome(status, train_s, False)
     target = copy_results(job, runs_dir, results_dir)
     if resolve(job).network.kind == "attention":
         attention = [
@@ -417,7 +499,7 @@ def execute(
         status = subprocess.run(attention).returncode
     if status == 0 and transfer is not None and transfers(job):
         status = play_transfer(job, runs_dir, results_dir, transfer, python)
-    return status
+    return Outcome(status, train_s, True)
 
 
 def estimates(selected: Sequence[Job], profile_file: Path) -> dict[tuple[str, str], float | str]:
@@ -451,6 +533,151 @@ def cost_summary(selected: Sequence[Job], minutes: dict[tuple[str, str], float |
     return "\n".join(lines)
 
 
+@dataclasses.dataclass(frozen=True)
+class Share:
+    """One owed pair's part of a ``--budget`` (``budget_shares``).
+
+    Attributes:
+      job: the pair.
+      done: epochs done at its checkpoint.
+      total: its epochs.
+      epochs: epochs to train now (0: none fits, or none is left).
+      minutes: estimated GPU minutes of this process (its compile and ``epochs`` epochs; 0 if it trains none).
+      owed: estimated GPU minutes still owed after it (a paused pair compiles again when it resumes).
+    """
+
+    job: Job
+    done: int
+    total: int
+    epochs: int
+    minutes: float
+    owed: float
+
+    @property
+    def runs(self) -> bool:
+        """Whether this process runs the pair: it trains epochs, or has none left but its results to collect."""
+        return self.epochs > 0 or self.done >= self.total
+
+
+def budget_shares(owed: Sequence[tuple[Job, int, int, float, float]], minutes: float) -> list[Share]:
+    """Splits ``minutes`` of GPU time over owed pairs, in their order.
+
+    A pair whose rest fits runs whole; one that does not runs the whole epochs that fit (at least one, or it
+    waits), and the time left passes to the next pairs.
+
+    Args:
+      owed: ``(job, epochs done, epochs in all, compile seconds, seconds per epoch)`` per pair, in run order.
+      minutes: the budget.
+
+    Returns:
+      One ``Share`` per pair.
+    """
+    left, shares = minutes * 60.0, []
+    for job, done, total, compile_s, epoch_s in owed:
+        rest = total - done
+        if rest <= 0 or compile_s + rest * epoch_s <= left:
+            epochs = max(rest, 0)
+        else:
+            epochs = max(0, int((left - compile_s) // epoch_s))
+        spent = compile_s + epochs * epoch_s if epochs else 0.0
+        left -= spent
+        after = rest - epochs
+        shares.append(Share(job, done, total, epochs, spent / 60.0, (compile_s + after * epoch_s) / 60.0 if after > 0 else 0.0))
+    return shares
+
+
+def off_estimate(measured_min: float, estimated_min: float) -> str:
+    """``""`` when the measured minutes are within ``ESTIMATE_TOLERANCE`` of the estimate, else a note saying by how much."""
+    ratio = measured_min / estimated_min if estimated_min > 0 else float("inf")
+    if abs(ratio - 1.0) <= ESTIMATE_TOLERANCE:
+        return ""
+    return f"measured {measured_min:.1f} min against {estimated_min:.1f} estimated ({ratio - 1:+.0%}): the cost model is off"
+
+
+def check_estimates(done: Sequence[Job], results_dir: Path, profile: cost.Profile) -> list[str]:
+    """The done pairs, trained on the profile's card, whose measured wall time is off their estimate by more than
+    ``ESTIMATE_TOLERANCE`` (one line each), after a line saying how many were checked."""
+    lines, checked = [], 0
+    for job in done:
+        summary = json.loads((job.folder(results_dir) / run.SUMMARY_FILE).read_text())
+        if summary.get("device") != profile.device:
+            continue
+        try:
+            estimate = cost.run_minutes(profile, job.exp, resolve(job))
+        except cost.CostError:
+            continue
+        checked += 1
+        note = off_estimate(summary["wall_time_s"] / 60.0, estimate)
+        if note:
+            lines.append(f"{PROG}: {job.task} {job.name}: {note}")
+    return [f"{PROG}: {checked} done pair(s) on {profile.device} checked against the cost model", *lines]
+
+
+def run_budget(
+    grid: Grid,
+    selected: Sequence[Job],
+    states: Sequence[tuple[str, list[str]]],
+    args: argparse.Namespace,
+    transfer: Transfer | None,
+) -> int:
+    """``--budget``: the owed pairs, in the grid's order, that fit the minutes by the cost model (see ``main``)."""
+    runs_dir, results_dir = Path(args.runs_dir), Path(args.results_dir)
+    try:
+        profile = cost.load_profile(Path(args.cost_profile))
+    except cost.CostError as e:
+        print(f"{PROG}: error: --budget needs the cost model's profile: {e}", file=sys.stderr)
+        return 2
+    where = {(j.task, j.name): w for j, (w, _) in zip(selected, states)}
+    owed, unestimated = [], []
+    for job in ordered(grid, selected):
+        if where[job.task, job.name] not in (TODO, RESUME):
+            continue
+        config = resolve(job)
+        try:
+            timing = cost.compile_seconds(profile, job.exp), cost.epoch_seconds(profile, job.exp, config)
+        except cost.CostError as e:
+            unestimated.append(f"{job.task} {job.name} (no estimate: {e})")
+            continue
+        done = (latest_epoch(job.folder(runs_dir) / runfolder.CHECKPOINTS) or 0) if where[job.task, job.name] == RESUME else 0
+        owed.append((job, done, config.epochs, *timing))
+    shares = budget_shares(owed, args.budget)
+    print(f"{PROG}: budget {args.budget:g} GPU min ({profile.path.name}, {profile.device}):")
+    for share in shares:
+        plan = (
+            f"epochs {share.done + 1}-{share.done + share.epochs} of {share.total}, {share.minutes:.1f} min"
+            if share.epochs else "results to collect" if share.runs else "waits (no epoch fits)"
+        )
+        print(f"  {share.job.task:<18} {share.job.name:<15} {plan}; then owed {share.owed:.1f} min")
+    print("\n".join(check_estimates([j for j in selected if where[j.task, j.name] == DONE], results_dir, profile)))
+    if args.dry_run:
+        return 0
+    failed, ran = [], []
+    for share in shares:
+        if not share.runs:
+            continue
+        job = share.job
+        stop = share.epochs if share.done + share.epochs < share.total else None
+        outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.name] == RESUME,
+                          transfer=transfer, stop_after=stop)  # fmt: skip
+        measured = outcome.train_s / 60.0
+        note = off_estimate(measured, share.minutes) if share.epochs else ""
+        ran.append(f"  {job.task:<18} {job.name:<15} {share.epochs} epoch(s): {measured:.1f} min measured, "
+                   f"{share.minutes:.1f} estimated" + (f"; {note}" if note else "")
+                   + ("" if outcome.finished else f"; paused after epoch {epochs_logged(job.folder(runs_dir))}"))
+        if outcome.status != 0:
+            failed.append(f"{job.task} {job.name} (exit status {outcome.status})")
+    print(f"{PROG}: ran:" + ("\n" + "\n".join(ran) if ran else " nothing"))
+    still = [s for s in shares if s.owed > 0]
+    print(f"{PROG}: still owed: {sum(s.owed for s in still):.1f} GPU min" + "".join(
+        f"\n  {s.job.task:<18} {s.job.name:<15} {s.owed:.1f} min" for s in still))
+    for line in unestimated + [f"{j.task} {j.name} (stale)" for j in selected if where[j.task, j.name] == STALE]:
+        print(f"{PROG}: not run: {line}")
+    if failed:
+        print(f"{PROG}: failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     p = run.Parser(
@@ -473,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--transfer-episodes",
-        type=runfolder.number(int, 1),
+        type=run.number(int, 1),
         default=100,
         metavar="N",
         help="episodes per seed on the original envs (default: 100)",
@@ -483,6 +710,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--dry-run",
         action="store_true",
         help="list the selected pairs, their state, command and estimated GPU minutes (experiments.cost); run nothing",
+    )
+    p.add_argument(
+        "--budget",
+        type=run.number(float, 0.1),
+        default=None,
+        metavar="MINUTES",
+        help="run, in the grid's order, the owed pairs that fit MINUTES of GPU time by the cost model "
+        "(experiments.cost); a pair longer than what is left trains the whole epochs that fit and resumes "
+        "from its checkpoint in the next --budget run; with --dry-run: print that plan only",
     )
     p.add_argument(
         "--cost-profile",
@@ -512,6 +748,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
+    if args.budget is not None:
+        return run_budget(grid, selected, states, args, transfer)
     minutes = estimates(selected, Path(args.cost_profile)) if args.dry_run else {}
     for job, (where, diff) in zip(selected, states):
         note = (
@@ -529,7 +767,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for job, (where, _) in zip(selected, states):
         status = 0
         if where in (TODO, RESUME):
-            status = execute(job, runs_dir, results_dir, resume=where == RESUME, transfer=transfer)
+            status = execute(job, runs_dir, results_dir, resume=where == RESUME, transfer=transfer).status
         elif where == DONE and transfer is not None and transfers(job):
             if not (job.folder(results_dir) / TRANSFER_FILE).is_file():
                 if (job.folder(runs_dir) / runfolder.CHECKPOINTS).is_dir():

@@ -89,6 +89,12 @@ def load_profile(path: Path) -> Profile:
     return Profile(path=Path(path), device=data["device_kind"], runs=runs, tasks=tasks)
 
 
+def _run_row(profile: Profile, exp: str) -> dict[str, Any]:
+    if exp not in profile.runs:
+        raise CostError(f"{profile.path} does not profile {exp} (it has {', '.join(profile.runs)})")
+    return profile.runs[exp]
+
+
 def _matched(row: dict[str, Any], config: cfg.Config, what: str, path: Path) -> None:
     for key in MATCHED:
         if row[key] != getattr(config, key):
@@ -116,9 +122,7 @@ def epoch_seconds(profile: Profile, exp: str, config: cfg.Config) -> float:
     Raises:
       CostError: the record lacks the experiment, the task or the config's sizes.
     """
-    if exp not in profile.runs:
-        raise CostError(f"{profile.path} does not profile {exp} (it has {', '.join(profile.runs)})")
-    row = profile.runs[exp]
+    row = _run_row(profile, exp)
     _matched(row, config, exp, profile.path)
     if config.env != profile.task:
         if "E0" not in profile.runs:
@@ -134,14 +138,29 @@ def epoch_seconds(profile: Profile, exp: str, config: cfg.Config) -> float:
     return (config.cycles_per_epoch * cycle + evaluate + rest) / 1e3
 
 
-def run_minutes(profile: Profile, exp: str, config: cfg.Config) -> float:
-    """Estimated GPU minutes of a whole run: the epoch's compile plus every epoch (``epoch_seconds``).
+def compile_seconds(profile: Profile, exp: str) -> float:
+    """The profiled compile seconds of ``exp``'s epoch (paid again by every process that runs or resumes it).
+
+    Raises:
+      CostError: the record lacks the experiment.
+    """
+    return float(_run_row(profile, exp)["compile_s"])
+
+
+def run_minutes(profile: Profile, exp: str, config: cfg.Config, epochs: int | None = None) -> float:
+    """Estimated GPU minutes of a run's process: the epoch's compile plus ``epochs`` epochs (``epoch_seconds``).
+
+    Args:
+      profile: the record.
+      exp: the run's experiment.
+      config: the run's config.
+      epochs: epochs the process trains (default: ``config.epochs``, the whole run).
 
     Raises:
       CostError: as ``epoch_seconds``.
     """
     epoch = epoch_seconds(profile, exp, config)
-    return (profile.runs[exp]["compile_s"] + config.epochs * epoch) / 60.0
+    return (compile_seconds(profile, exp) + (config.epochs if epochs is None else epochs) * epoch) / 60.0
 
 
-__all__ = ["CostError", "Profile", "epoch_seconds", "load_profile", "profile_path", "run_minutes"]
+__all__ = ["CostError", "Profile", "compile_seconds", "epoch_seconds", "load_profile", "profile_path", "run_minutes"]

@@ -124,17 +124,17 @@ def build_parser() -> run.Parser:
         default=list(BACKENDS),
         help="where to play: mjx (the run's env) and/or gymnasium (the original, MuJoCo C) (default: both)",
     )
-    p.add_argument("--episodes", type=runfolder.number(int, 1), default=100, metavar="N",
+    p.add_argument("--episodes", type=run.number(int, 1), default=100, metavar="N",
                    help="episodes per run (seed) on each backend (default: 100)")
-    p.add_argument("--epoch", type=runfolder.number(int, 1), default=None, metavar="E",
+    p.add_argument("--epoch", type=run.number(int, 1), default=None, metavar="E",
                    help="the checkpoint to play, by epochs done (default: the latest)")
-    p.add_argument("--seed", type=runfolder.number(int, 0), default=0, metavar="S",
+    p.add_argument("--seed", type=run.number(int, 0), default=0, metavar="S",
                    help="reset seed of the first episode (gymnasium: episode i resets with S + i; mjx: "
                    "PRNGKey(S)) (default: 0)")
     p.add_argument("--original-python", default=DEFAULT_ORIGINAL_PYTHON, metavar="PYTHON",
                    help="python of the side environment with gymnasium-robotics 1.4.2 (make reference-venv) "
                    f"(default: {DEFAULT_ORIGINAL_PYTHON})")
-    p.add_argument("--workers", type=runfolder.number(int, 1), default=None, metavar="W",
+    p.add_argument("--workers", type=run.number(int, 1), default=None, metavar="W",
                    help="processes stepping the original envs (default: the CPU count, at most one per episode)")
     p.add_argument("--out", default=None, metavar="FILE.json",
                    help=f"the result file (default: RUN/{RESULT_FILE}; sections of other backends are kept "

@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
     p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write (overwritten if it exists)")
-    p.add_argument("--episodes", type=runfolder.number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
+    p.add_argument("--episodes", type=run.number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
     for flag, metavar, minimum, default, meaning in (
         ("--seed-index", "I", 0, 0, "which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)"),
         (
@@ -148,32 +148,32 @@ def build_parser() -> argparse.ArgumentParser:
         ("--epoch", "E", 1, None, "the checkpoint to draw, by epochs done (default: the latest)"),
         ("--seed", "S", 0, 0, "PRNG seed of the episodes' resets (initial states and goals) (default: 0)"),
     ):
-        p.add_argument(flag, type=runfolder.number(int, minimum), default=default, metavar=metavar, help=meaning)
+        p.add_argument(flag, type=run.number(int, minimum), default=default, metavar=metavar, help=meaning)
     for flag, default in (("--width", 640), ("--height", 480)):
-        size = runfolder.number(int, 16, even=True)
+        size = run.number(int, 16, even=True)
         p.add_argument(flag, type=size, default=default, help=f"frame {flag[2:]}, pixels (default: {default})")
     p.add_argument(
         "--fps",
-        type=runfolder.number(float, 1e-3),
+        type=run.number(float, 1e-3),
         default=None,
         help="frames per second of the video (default: real time, 1 / the env step: 25 for Fetch)",
     )
     cam = DEFAULT_CAMERA
     p.add_argument(
         "--azimuth",
-        type=runfolder.number(float),
+        type=run.number(float),
         default=cam.azimuth,
         help=f"camera heading, degrees (default: {cam.azimuth:g})",
     )
     p.add_argument(
         "--elevation",
-        type=runfolder.number(float),
+        type=run.number(float),
         default=cam.elevation,
         help=f"camera pitch, degrees, negative looks down (default: {cam.elevation:g})",
     )
     p.add_argument(
         "--distance",
-        type=runfolder.number(float, 1e-3),
+        type=run.number(float, 1e-3),
         default=cam.distance,
         help=f"camera distance from --lookat, metres (default: {cam.distance:g})",
     )

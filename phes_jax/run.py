@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import re
 import sys
@@ -80,6 +81,23 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         raise cfg.ConfigError(message)
+
+
+def number(kind: type, minimum: float | None = None, even: bool = False) -> Callable[[str], float]:
+    """An argparse ``type`` reading a finite ``kind`` (int or float) of at least ``minimum`` (and even, if asked)."""
+    need = {(int, False): "an integer", (int, True): "an even integer", (float, False): "a number"}[kind, even]
+    need += f" >= {minimum:g}" if minimum is not None else ""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
+        if not math.isfinite(value) or (minimum is not None and value < minimum) or (even and value % 2):
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}")
+        return value
+
+    return parse
 
 
 def add_compile_cache(parser: argparse.ArgumentParser, default: str = str(DEFAULT_CACHE)) -> None:
@@ -178,6 +196,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="what the progress bar counts: cycles (reported from inside the compiled epoch; such a program is "
         "not kept in the compile cache) or epochs; auto: cycles on the CPU, epochs on a GPU (default: auto)",
+    )
+    p.add_argument(
+        "--stop-after",
+        type=number(int, 1),
+        default=None,
+        metavar="N",
+        help="train at most N epochs in this invocation, checkpoint, and exit (status 0); --resume continues the "
+        "run (default: every epoch)",
     )
     p.add_argument(
         "--dry-run",
@@ -315,6 +341,7 @@ class Plan:
       resume_from: epochs done at the checkpoint to resume from, or None for a fresh start.
       memory: ``train.state_bytes`` of the run.
       progress: counts cycles for the progress bar (``--progress cycle``), or None: the bar counts epochs.
+      last_epoch: the epoch this invocation stops after (``--stop-after``; ``config.epochs`` without it).
     """
 
     config: cfg.Config
@@ -323,6 +350,7 @@ class Plan:
     resume_from: int | None
     memory: dict[str, int]
     progress: CycleProgress | None
+    last_epoch: int
 
 
 def _on_cpu() -> bool:
@@ -443,7 +471,8 @@ def prepare(args: argparse.Namespace) -> Plan:
             f"{_gib(limit)}; lower replay.capacity, --seeds or the sweep"
         )
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
-    return Plan(config, trainer, out, resume_from, memory, progress)
+    last_epoch = config.epochs if args.stop_after is None else min(config.epochs, (resume_from or 0) + args.stop_after)
+    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch)
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -560,7 +589,7 @@ def execute(plan: Plan) -> int:
     if plan.progress is not None:
         plan.progress.bar = bar
     status = 0
-    for epoch in range(start + 1, config.epochs + 1):
+    for epoch in range(start + 1, plan.last_epoch + 1):
         t = time.perf_counter()
         state, metrics = compiled(state)
         metrics = jax.device_get(metrics)
@@ -585,7 +614,7 @@ def execute(plan: Plan) -> int:
         }
         for p, log in enumerate(logs.values()):
             log.append(_rows(metrics, epoch, p, config.seeds, timing))
-        if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
+        if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
             if primary:
@@ -599,7 +628,14 @@ def execute(plan: Plan) -> int:
     for log in logs.values():
         log.close()
     checkpoints.close()
-    if status == 0 and primary:
+    if status == 0 and plan.last_epoch < config.epochs:
+        if primary:
+            print(
+                f"{PROG}: stopped after epoch {plan.last_epoch} of {config.epochs} (--stop-after); continue with "
+                f"--out {plan.out} --resume",
+                file=sys.stderr,
+            )
+    elif status == 0 and primary:
         for label, summary in _write_reports(plan, extra).items():
             final = summary["final"][report.SUCCESS]
             reach = summary["first_reaching_0.9"][report.SUCCESS]["epoch"]

@@ -7,11 +7,8 @@ check their inputs with these before anything is compiled; every bad input is a
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 from pathlib import Path
-from typing import Callable
 
 import jax
 
@@ -21,23 +18,6 @@ from phes_jax import ddpg, run, train
 from phes_jax.checkpoint import Checkpoints, saved_epochs
 
 CHECKPOINTS = "checkpoints"
-
-
-def number(kind: type, minimum: float | None = None, even: bool = False) -> Callable[[str], float]:
-    """An argparse ``type`` reading a finite ``kind`` (int or float) of at least ``minimum`` (and even, if asked)."""
-    need = {(int, False): "an integer", (int, True): "an even integer", (float, False): "a number"}[kind, even]
-    need += f" >= {minimum:g}" if minimum is not None else ""
-
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
-        if not math.isfinite(value) or (minimum is not None and value < minimum) or (even and value % 2):
-            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}")
-        return value
-
-    return parse
 
 
 def read_config(folder: Path, purpose: str) -> cfg.Config:

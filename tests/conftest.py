@@ -91,3 +91,22 @@ def write_run(folder, config, epochs=()):
 @pytest.fixture(params=FETCH_TASKS)
 def task(request):
     return request.param
+
+
+def write_results(job, folder, config=None, epochs=2):
+    """A results folder as ``copy_results`` leaves it (metrics of 2 seeds), with ``config`` or the job's."""
+    import json
+
+    from experiments import ablation
+    from phes_jax import config as cfg
+    from phes_jax import report, run, runlog
+
+    folder.mkdir(parents=True)
+    rows = [
+        {"epoch": e, "seed": s, report.SUCCESS: 0.5, runlog.STEP_KEY: 100 * e, "time/sps": 1.0, "time/wall_s": 1.0}
+        for e in range(1, epochs + 1)
+        for s in range(2)
+    ]
+    (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (folder / run.CONFIG_FILE).write_text(json.dumps(config or cfg.to_dict(ablation.resolve(job))))
+    report.write_summary(folder / run.SUMMARY_FILE, report.summarize(rows, {"params": {"total": 1}}))

@@ -23,6 +23,7 @@ from phes_jax import config as cfg
 from phes_jax import report, run, runlog, train
 from phes_jax.replay import storage as storage_lib
 from phes_jax.types import Episodes
+from tests.conftest import write_results
 
 MAIN_TASKS = ("FetchPush", "FetchSlide", "FetchPickAndPlace")
 FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
@@ -151,19 +152,6 @@ def test_bad_grid_files(change, message):
     data = {"seeds": 1, "experiments": ["E0"], "tasks": {"PointReach": {}}, **change}
     with pytest.raises(ValueError, match=message):
         ablation.parse_grid(data)
-
-
-def write_results(job, folder, config=None, epochs=2):
-    """A results folder as ``copy_results`` leaves it (metrics of 2 seeds), with ``config`` or the job's."""
-    folder.mkdir(parents=True)
-    rows = [
-        {"epoch": e, "seed": s, report.SUCCESS: 0.5, runlog.STEP_KEY: 100 * e, "time/sps": 1.0, "time/wall_s": 1.0}
-        for e in range(1, epochs + 1)
-        for s in range(2)
-    ]
-    (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
-    (folder / run.CONFIG_FILE).write_text(json.dumps(config or cfg.to_dict(ablation.resolve(job))))
-    report.write_summary(folder / run.SUMMARY_FILE, report.summarize(rows, {"params": {"total": 1}}))
 
 
 def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):

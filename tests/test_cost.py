@@ -3,11 +3,14 @@ epochs, carries an experiment to another task through E0's physics alone, and re
 ``experiments.ablation --dry-run`` prints the estimates."""
 
 import json
+import subprocess
+from pathlib import Path
 
 import pytest
 
 from experiments import ablation, cost
 from phes_jax import config as cfg
+from tests.conftest import write_results
 
 # E0 and E2 profiled on FetchPush at 256 envs x 5 seeds with 10 cycles of 270 updates; E0's physics on FetchSlide
 SIZES = {"num_envs": 256, "seeds": 5, "batch_size": 4864, "eval_episodes": 380}
@@ -105,3 +108,81 @@ def test_dry_run_prints_each_pairs_minutes_and_the_total(tmp_path, capsys):
     assert "controls: 0.0 GPU min estimated for 0 of 1" in out
     assert "no estimate: " in out and "does not profile E1" in out
 
+
+
+def test_budget_shares_run_whole_pairs_then_whole_epochs_of_the_next():
+    a, b, c, d = ("a", "b", "c", "d")
+    # compile 60 s, 30 s an epoch; a: 4 epochs (3 min), b: 10 epochs, c: 6 epochs, d: done but not collected
+    shares = ablation.budget_shares([(a, 0, 4, 60.0, 30.0), (b, 2, 10, 60.0, 30.0), (c, 0, 6, 60.0, 30.0),
+                                     (d, 5, 5, 60.0, 30.0)], 5.0)  # fmt: skip
+    assert [(s.job, s.epochs, s.runs) for s in shares] == [(a, 4, True), (b, 2, True), (c, 0, False), (d, 0, True)]
+    assert shares[0].minutes == pytest.approx(3.0) and shares[0].owed == 0.0
+    # b: 120 s left = its compile and 2 epochs; 6 of its 8 left are owed, with a compile again
+    assert shares[1].minutes == pytest.approx(2.0) and shares[1].owed == pytest.approx((60 + 6 * 30) / 60)
+    assert shares[2].minutes == 0.0 and shares[2].owed == pytest.approx(4.0)
+    assert ablation.off_estimate(2.3, 2.0) == "" and "+30%" in ablation.off_estimate(2.6, 2.0)
+    assert "-25%" in ablation.off_estimate(1.5, 2.0)
+
+
+def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_does_not_fit(
+    tmp_path, capsys, monkeypatch
+):
+    grid_file = tmp_path / "grid.json"
+    settings = {"num_envs": 256, "updates_per_cycle": 270, "epochs": 20}
+    grid_file.write_text(json.dumps({
+        "seeds": 5, "experiments": ["E0", "E2"],
+        "order": {"tasks": ["FetchPush"], "experiments": ["E2", "E0"]},
+        "tasks": {"FetchSlide": {**settings, "epochs": 60}, "FetchPush": settings},
+        "controls": {"E1-alpha0": {"exp": "E1", "set": {"replay.alpha": 0.0}, "tasks": {"FetchPush": {}}}},
+    }))  # fmt: skip
+    grid = ablation.load_grid(grid_file)
+    assert [(j.task, j.name) for j in ablation.ordered(grid, ablation.jobs(grid))] == [
+        ("FetchPush", "E2"), ("FetchPush", "E0"), ("FetchPush", "E1-alpha0"), ("FetchSlide", "E2"),
+        ("FetchSlide", "E0"),
+    ]  # fmt: skip
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir),
+            "--cost-profile", str(record(tmp_path)), "--no-transfer"]  # fmt: skip
+    commands = []
+
+    def fake_run(command, **kwargs):
+        """A phes_jax.run that logs every epoch it was asked for (all, or --stop-after N)."""
+        if command[2] != "phes_jax.run":  # E2's attention plot
+            return subprocess.CompletedProcess(command, 0)
+        commands.append(command)
+        out = Path(command[command.index("--out") + 1])
+        job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
+        epochs = int(command[command.index("--stop-after") + 1]) if "--stop-after" in command else None
+        write_results(job, out, epochs=epochs or ablation.resolve(job).epochs)
+        (out / "metrics.csv").write_text("")
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(ablation.subprocess, "run", fake_run)
+    # 10 min: Push E2 (30 + 20 * 15 s) and E0 (12 + 20 * 9 s) whole, 78 s left: Slide E2 compiles (30 s) and
+    # trains 2 epochs of 17.3 s; Slide E0 (12 s + 11.3 s an epoch) gets no epoch in the 13.4 s left
+    assert ablation.main([*argv, "--budget", "10"]) == 0
+    out = capsys.readouterr().out
+    trained = [(c[c.index("--env") + 1], c[c.index("--exp") + 1], "--stop-after" in c and c[-1]) for c in commands]
+    assert trained == [("FetchPush", "E2", False), ("FetchPush", "E0", False), ("FetchSlide", "E2", "2")]
+    assert (results_dir / "FetchPush" / "E2" / "summary.json").is_file()
+    assert not (results_dir / "FetchSlide" / "E2").exists()  # paused: nothing copied before its last epoch
+    assert "paused after epoch 2" in out and "the cost model is off" in out  # the fake runs took no time
+    owed = (30 + 58 * 17.3) / 60 + (12 + 60 * 11.3) / 60
+    assert f"still owed: {owed:.1f} GPU min" in out
+    assert "not run: FetchPush E1-alpha0 (no estimate: " in out
+
+    # the next budget resumes the paused pair from its checkpoint; a done pair trained on the profile's card
+    # whose wall time is half again its estimate is named
+    commands.clear()
+    monkeypatch.setattr(ablation, "latest_epoch", lambda folder: 2 if "FetchSlide" in str(folder) else None)
+    summary_file = results_dir / "FetchPush" / "E2" / "summary.json"
+    summary = json.loads(summary_file.read_text())
+    summary_file.write_text(json.dumps({**summary, "device": "NVIDIA H100 80GB HBM3", "wall_time_s": 330 * 1.5}))
+    assert ablation.main([*argv, "--budget", "100", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert not commands
+    plan = {tuple(line.split()[:2]): line for line in out.splitlines() if line.startswith("  Fetch")}
+    assert "epochs 3-60 of 60" in plan["FetchSlide", "E2"] and "epochs 1-60 of 60" in plan["FetchSlide", "E0"]
+    assert ("FetchPush", "E2") not in plan  # done
+    assert "1 done pair(s) on NVIDIA H100 80GB HBM3 checked" in out
+    assert "FetchPush E2: measured 8.2 min against 5.5 estimated (+50%)" in out

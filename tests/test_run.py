@@ -63,6 +63,7 @@ def error_line(capsys, argv):
         (["--sweep", "replay.alpha=0.5,2"], "alpha"),
         (["--set", "env.max_stepp=0.2"], "max_stepp"),
         (["--resume"], "--resume needs --out"),
+        (["--stop-after", "0"], "argument --stop-after: expected an integer >= 1, got '0'"),
         (["--out", "/proc/x"], "--out /proc/x cannot be written"),
         (["--out", "/etc/hostname/run"], "cannot be written: /etc/hostname is not a folder"),
         (["--env", "FetchPush", "--set", "env.impl=cuda"], "'impl': must be 'auto' or one of"),
@@ -171,6 +172,26 @@ def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
     assert learning_columns(rows) == learning_columns(runlog.read_rows(reference))
     with open(out / runlog.CSV) as f:
         assert len(f.read().strip().splitlines()) == 1 + len(rows)
+
+
+@pytest.mark.slow
+def test_stop_after_pauses_at_a_checkpoint_and_resume_finishes_the_same_run(finished, tmp_path):
+    reference, cache, _ = finished
+    out = tmp_path / "paused"
+    paused = subprocess.run(
+        cli(out, "--stop-after", "3", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV,
+        timeout=600,
+    )  # fmt: skip
+    assert paused.returncode == 0, paused.stderr[-3000:]
+    assert "stopped after epoch 3 of 6 (--stop-after)" in paused.stderr and "final eval success" not in paused.stderr
+    assert {r["epoch"] for r in runlog.read_rows(out)} == {1, 2, 3}
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["3"]  # off the every-4 schedule
+    resumed = subprocess.run(
+        cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming" in resumed.stderr and "final eval success" in resumed.stderr
+    assert learning_columns(runlog.read_rows(out)) == learning_columns(runlog.read_rows(reference))
 
 
 @pytest.mark.slow
