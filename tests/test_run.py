@@ -185,7 +185,7 @@ def test_stop_after_pauses_at_a_checkpoint_and_resume_finishes_the_same_run(fini
     assert paused.returncode == 0, paused.stderr[-3000:]
     assert "stopped after epoch 3 of 6 (--stop-after)" in paused.stderr and "final eval success" not in paused.stderr
     assert {r["epoch"] for r in runlog.read_rows(out)} == {1, 2, 3}
-    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["3"]  # off the every-4 schedule
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["2", "3"]  # 3: off the every-2 schedule
     resumed = subprocess.run(
         cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
     )
