@@ -36,6 +36,7 @@ from rliable import metrics  # noqa: E402
 from experiments import ablation, attention_plot  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
 from phes_jax import report as run_report  # noqa: E402
+from phes_jax.report import markdown_table  # noqa: E402
 from phes_jax import evaluate, run, runlog  # noqa: E402
 
 PROG = "experiments.report"
@@ -219,12 +220,6 @@ def side_of_half(p: Estimate) -> str:
 # ---------------------------------------------------------------- formatting
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def _steps(n: int | None) -> str:
     return "not reached" if n is None else f"{n:,}"
 
@@ -335,7 +330,7 @@ def settings_section(ctx: Context) -> str:
         "task", "run", "envs", "cycles/epoch", "updates/cycle", "batch", "epochs", "seeds",
         "env steps per seed", "replay", "network", "env overrides", "device",
     ]  # fmt: skip
-    return "## Settings\n\n" + _table(header, rows) if rows else "## Settings\n\nNo results yet."
+    return "## Settings\n\n" + markdown_table(header, rows) if rows else "## Settings\n\nNo results yet."
 
 
 def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path | None:
@@ -392,7 +387,7 @@ def task_section(ctx: Context, task: str) -> str:
     parts = [f"### {task}" + (" (sanity task)" if task in SANITY_TASKS else "")]
     if not rows:
         return parts[0] + "\n\nNo main experiment has results yet."
-    parts.append(_table(RUN_HEADER, rows))
+    parts.append(markdown_table(RUN_HEADER, rows))
     figure = plot_learning_curves(ctx, task, ctx.grid.experiments)
     parts.append(f"![{task} learning curves]({figure.name})")
     parts += [f"- {fact}" for fact in comparison_facts(ctx, task)]
@@ -418,7 +413,7 @@ def aggregate_section(ctx: Context) -> str:
         rows.append([name, str(iqm(s, ctx.reps, ctx.seed)), p])
     return (
         f"{head}\n\nFinal success on {', '.join(tasks)} ({seeds.pop()} seeds each; bootstrap stratified over tasks).\n\n"
-        + _table(["run", "IQM over runs and tasks [95% CI]", f"P(run > {REFERENCE}) [95% CI]"], rows)
+        + markdown_table(["run", "IQM over runs and tasks [95% CI]", f"P(run > {REFERENCE}) [95% CI]"], rows)
     )
 
 
@@ -461,7 +456,7 @@ def controls_section(ctx: Context) -> str:
                 continue
             ref = ctx.get(task, control.exp)
             rows = [run_row(ctx, x) for x in (r, ref) if x is not None]
-            text = [f"### {task}: {name}", control.about, _table(RUN_HEADER, rows)]
+            text = [f"### {task}: {name}", control.about, markdown_table(RUN_HEADER, rows)]
             if ref is not None:
                 text.append(f"- {compare(ctx, r, ref)}.")
             else:
@@ -530,7 +525,7 @@ def generalization_section(ctx: Context) -> str:
             "run", "training goal box", "success, training region IQM [95% CI]", "success, held-out goals",
             "drop (training - held-out) per seed", "seeds",
         ]  # fmt: skip
-        text = [f"### {task}", _table(header, rows)]
+        text = [f"### {task}", markdown_table(header, rows)]
         reference = next((r for r in gens if ctx.preset(r.name) == REFERENCE), None)
         for r in gens:
             if reference is not None and r is not reference:
@@ -575,7 +570,7 @@ def transfer_section(ctx: Context) -> str:
         "task", "run", "epoch", "episodes per seed", "MJX success IQM [95% CI]", "original success IQM [95% CI]",
         "change per seed (original - MJX) IQM", "seeds losing > 1/5", "MJX physics",
     ]  # fmt: skip
-    parts = [head, _table(header, rows) if rows else "No main experiment has been played on the original yet."]
+    parts = [head, markdown_table(header, rows) if rows else "No main experiment has been played on the original yet."]
     parts += [f"- {fact}" for fact in facts]
     if missing:
         parts.append(f"- Not played on the original yet: {', '.join(missing)}.")
@@ -610,7 +605,7 @@ def missing_section(ctx: Context) -> str:
     known = {(j.task, j.name) for j in planned}
     rows += [[t, n, "in the results but not in the grid"] for (t, n) in sorted(ctx.runs) if (t, n) not in known]
     head = "## Missing and mismatched pairs"
-    return head + "\n\n" + (_table(["task", "run", "state"], rows) if rows else "Every pair of the grid has results.")
+    return head + "\n\n" + (markdown_table(["task", "run", "state"], rows) if rows else "Every pair of the grid has results.")
 
 
 def conclusion(previous: str | None) -> str:

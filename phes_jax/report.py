@@ -59,6 +59,13 @@ def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 
     return float(np.quantile(means, tail)), float(np.quantile(means, 1.0 - tail))
 
 
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A Markdown table of ``rows`` under ``header``, each cell as ``str`` gives it."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
 def first_reaching(rows: Sequence[dict[str, Any]], key: str = SUCCESS, target: float = TARGET):
     """First epoch (and its env steps) at which the seed-mean of ``key`` is >= ``target``.
 

@@ -1,0 +1,690 @@
+"""Rebuilds the measured figures of README.md and docs/ from the committed result files.
+
+    python -m experiments.docs            # rewrites every generated block (make docs)
+    python -m experiments.docs --check    # exit status 1, naming the files, where a block is out of date
+
+Every table of measured figures in ``README.md`` and ``docs/*.md`` stands between
+two marker lines,
+
+    <!-- begin generated: NAME (python -m experiments.docs) -->
+    <!-- end generated: NAME -->
+
+and is built here from the files under ``experiments/results/`` alone (``BLOCKS``
+maps each NAME to its builder); the text around the markers is written by hand
+and quotes no measured figure. A table is built from whatever files of its
+benchmark exist, so a new file (``bench_envs_<card>.json`` from another GPU, say)
+adds its rows, each labelled with the device its file names. A file (or a JSONL
+row) with an ``earlier_model`` entry was measured on an earlier Fetch model: its
+rows say ``earlier`` in the ``model`` column and the entry is quoted under the
+table. Files of a ``--small`` run (a benchmark script's CPU check) are left out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from phes_jax import config as cfg
+from phes_jax.report import SUCCESS, markdown_table
+
+PROG = "experiments.docs"
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = Path("experiments") / "results"
+BEGIN = "<!-- begin generated: {name} (python -m experiments.docs) -->"
+END = "<!-- end generated: {name} -->"
+BLOCK = re.compile(
+    r"<!-- begin generated: (?P<name>[\w-]+) \(python -m experiments\.docs\) -->\n.*?<!-- end generated: (?P=name) -->",
+    re.DOTALL,
+)
+EARLIER = "earlier_model"
+TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
+
+
+class DocsError(ValueError):
+    """A doc names a block that does not exist, or a marker has no partner."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One result: a JSON file, or one row of a JSONL file.
+
+    Attributes:
+      file: its file name, relative to the results folder.
+      data: the parsed object.
+    """
+
+    file: str
+    data: dict[str, Any]
+
+    @property
+    def device(self) -> str:
+        """The device the record names (``device_kind`` or ``device``)."""
+        return str(self.data.get("device_kind") or self.data.get("device") or "-")
+
+    @property
+    def model(self) -> str:
+        """``earlier`` for a record measured on an earlier Fetch model, else ``current``."""
+        return "earlier" if EARLIER in self.data else "current"
+
+    def physics(self, row: dict[str, Any] | None = None) -> str:
+        """The physics implementation of ``row`` (or of the record), ``-`` where none applies."""
+        return str((row or {}).get("physics") or self.data.get("physics") or "-")
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What a block builder reads: the repository, its results folder and the doc being written.
+
+    Attributes:
+      root: the repository root.
+      results: the results folder.
+      doc: the doc the block goes into (links are relative to its folder).
+    """
+
+    root: Path
+    results: Path
+    doc: Path
+
+    def records(self, pattern: str) -> list[Record]:
+        """Every record of the results files matching ``pattern``, by file name; ``--small`` runs left out."""
+        found = []
+        for path in sorted(self.results.glob(pattern)):
+            rows = path.read_text().splitlines() if path.suffix == ".jsonl" else [path.read_text()]
+            found += [Record(path.name, json.loads(r)) for r in rows if r.strip()]
+        return [r for r in found if not r.data.get("small")]
+
+    def link(self, path: Path) -> str:
+        """``path`` relative to the doc's folder, as a Markdown link target."""
+        return Path(os.path.relpath(path, self.doc.parent)).as_posix()
+
+
+# ---------------------------------------------------------------- formatting
+
+
+def num(x: float | None, digits: int = 0) -> str:
+    """``x`` with thousands separators and ``digits`` decimals; ``-`` for None."""
+    return "-" if x is None else f"{x:,.{digits}f}"
+
+
+def pct(x: float | None) -> str:
+    """``x`` as a whole percentage; ``-`` for None."""
+    return "-" if x is None else f"{x:.0%}"
+
+
+def joined(values: Iterable[float], digits: int) -> str:
+    """``values`` with ``digits`` decimals, separated by `` / ``."""
+    return " / ".join(num(v, digits) for v in values)
+
+
+def span(values: Sequence[float], digits: int) -> str:
+    """``min-max`` of ``values`` (one value alone if they are equal at ``digits`` decimals)."""
+    low, high = num(min(values), digits), num(max(values), digits)
+    return low if low == high else f"{low}-{high}"
+
+
+def settings(overrides: dict[str, Any], leave_out: Sequence[str] = ("impl",)) -> str:
+    """Physics overrides as ``key=value`` text, ``default`` when there are none."""
+    text = ", ".join(f"{k}={v}" for k, v in overrides.items() if k not in leave_out)
+    return text or "default"
+
+
+def tabled(header: Sequence[str], rows: Sequence[tuple[Record, list[str]]], empty: str) -> str:
+    """A table of ``(record, cells)`` rows, each ending with its record's file; ``empty`` without rows.
+
+    Where a row's record was measured on an earlier Fetch model, a ``model`` column says which rows
+    were, and each distinct ``earlier_model`` entry is quoted under the table with its files.
+    """
+    if not rows:
+        return empty
+    earlier = any(r.model == "earlier" for r, _ in rows)
+    header = [*header, *(["model"] if earlier else []), "file"]
+    body = [[*cells, *([r.model] if earlier else []), f"`{r.file}`"] for r, cells in rows]
+    notes: dict[str, list[str]] = {}
+    for r, _ in rows:
+        if EARLIER in r.data and r.file not in notes.setdefault(r.data[EARLIER], []):
+            notes[r.data[EARLIER]].append(r.file)
+    lines = [markdown_table(header, body)]
+    lines += [f"*earlier* ({', '.join(f'`{f}`' for f in files)}): {note}." for note, files in notes.items()]
+    return "\n\n".join(lines)
+
+
+def none_yet(pattern: str, command: str) -> str:
+    """The sentence of a block whose results files do not exist yet."""
+    return f"No `{pattern}` in `experiments/results/` yet; `{command}` writes one."
+
+
+def with_notes(table: str, notes: Iterable[str]) -> str:
+    """``table`` followed by a paragraph per note."""
+    return "\n\n".join([table, *notes])
+
+
+# ---------------------------------------------------------------- env speed (bench_envs)
+
+
+def env_sections(record: Record) -> list[tuple[str, dict[str, Any]]]:
+    """``(physics, section)`` of a ``bench_envs`` record: one per implementation it timed.
+
+    The record's layout is that of ``experiments.bench_envs`` (sections under ``impls``) or, in files
+    written before it timed several implementations, one section at the top level.
+    """
+    if "impls" in record.data:
+        return [(m.get("physics", f"mjx-{impl}"), m) for impl, m in record.data["impls"].items()]
+    return [(record.physics(), record.data)]
+
+
+def env_entries(ctx: Context, key: str) -> list[tuple[Record, str, str, Any]]:
+    """``(record, physics, name, entry)`` for every entry of the ``key`` section (``tasks``, ``presets``,
+    ``profile``) of every ``bench_envs`` record."""
+    return [
+        (r, physics, name, entry)
+        for r in ctx.records("bench_envs*.json")
+        for physics, section in env_sections(r)
+        for name, entry in section.get(key, {}).items()
+    ]
+
+
+def env_speed(ctx: Context) -> str:
+    """Env steps/s of every task and batch size timed by ``experiments.bench_envs``."""
+    rows = [
+        (r, [r.device, physics, spec, num(t["batch"]), num(t["steps_per_s"]), num(t["compile_s"], 1)])
+        for r, physics, spec, timings in env_entries(ctx, "tasks")
+        for t in timings
+    ]
+    header = ["device", "physics", "task", "envs", "env steps/s", "compile s"]
+    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs"))
+
+
+def env_presets(ctx: Context) -> str:
+    """FetchPush env steps/s under the physics presets, with the fidelity check where it was run."""
+    rows = []
+    for r, physics, name, entry in env_entries(ctx, "presets"):
+        speed, fid = entry.get("speed", entry), entry.get("fidelity")  # earlier files: the timing at the top
+        passes = "-" if fid is None else ("yes" if fid["passes"] else "no")
+        cells = [r.device, physics, name, settings(entry["overrides"]), num(speed["batch"]), num(speed["steps_per_s"])]
+        rows.append((r, [*cells, passes]))
+    header = ["device", "physics", "preset", "overrides", "envs", "env steps/s", "fidelity bounds hold"]
+    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --presets"))
+
+
+def env_profile(ctx: Context) -> str:
+    """Milliseconds of each stage of a FetchPush substep, each stage jitted alone (``bench_envs --profile``)."""
+    rows = [
+        (r, [r.device, physics, name, num(p["batch"]), stage, num(ms, 2), pct(p["share"][stage])])
+        for r, physics, name, p in env_entries(ctx, "profile")
+        for stage, ms in p["ms"].items()
+    ]
+    header = ["device", "physics", "preset", "envs", "stage", "ms", "share"]
+    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --profile"))
+
+
+def cpu_text(run: dict[str, Any]) -> str:
+    """The CPU an original-env timing ran on (``bench_original``'s ``cpu`` entry), in a few words."""
+    cpu = run.get("cpu", {})
+    return f"{cpu.get('model', '-')}, {cpu.get('cpu_count', '-')} cores"
+
+
+def original_runs(ctx: Context) -> list[tuple[Record, dict[str, Any]]]:
+    """Every timing of the original envs: ``bench_original`` runs and the ``original`` part of ``bench_envs``."""
+    runs = [(r, run) for r in ctx.records("bench_original*.json") for run in r.data["runs"]]
+    return runs + [(r, r.data["original"]) for r in ctx.records("bench_envs*.json") if "original" in r.data]
+
+
+def original_speed(ctx: Context) -> str:
+    """The original gymnasium-robotics envs' steps/s (MuJoCo C on the CPU), wherever they were timed."""
+    runs = original_runs(ctx)
+    rows = []
+    for r, run in runs:
+        for task in TASKS:
+            if task in run:
+                t = run[task]
+                vector = f"{num(t['vector_sps'])} ({t['num_envs']} envs)" if t.get("vector_sps") else "-"
+                rows.append((r, [cpu_text(run), task, num(t["single_core_sps"]), vector]))
+    header = ["CPU", "task", "env steps/s, one core", "env steps/s, vector env"]
+    command = "python -m experiments.bench_envs --original-python .venv-ref/bin/python"
+    notes = dict.fromkeys(f"`{r.file}`: {r.data['note']}" for r, _ in runs if "note" in r.data)
+    return with_notes(tabled(header, rows, none_yet("bench_original_*.json", command)), notes)
+
+
+# ---------------------------------------------------------------- training (bench_train)
+
+
+def train_rows(ctx: Context, part: str) -> list[tuple[Record, dict[str, Any]]]:
+    """The rows of ``part`` (``sps``, ``seeds``, ``to90``, ``profile``) of every ``bench_train`` record."""
+    return [(r, row) for r in ctx.records("bench_train*.json") for row in r.data.get(part, [])]
+
+
+def train_sps(ctx: Context) -> str:
+    """Whole-loop env steps/s of E0-E3 (``bench_train --parts sps``)."""
+    rows = [
+        (r, [r.device, r.physics(s), s["exp"], s["env"], num(s["num_envs"]),
+             f"{s['cycles_per_epoch']} x {s['updates_per_cycle']} x {s['batch_size']:,}", num(s["sps"]),
+             num(s["epoch_s_median"], 2), num(s["compile_s"], 1)])
+        for r, s in train_rows(ctx, "sps")
+    ]  # fmt: skip
+    header = ["device", "physics", "exp", "task", "envs", "cycles x updates x batch", "env steps/s", "epoch s",
+              "compile s"]  # fmt: skip
+    return tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts sps"))
+
+
+def train_seeds(ctx: Context) -> str:
+    """Epoch time of E0 with several vmapped seeds against one (``bench_train --parts seeds``)."""
+    rows = [
+        (r, [r.device, r.physics(s), s["env"], num(s["num_envs"]), str(s["seeds"]), num(s["epoch_s_median"], 2),
+             num(s["time_ratio_vs_1_seed"], 2), num(s["sps_all_seeds"])])
+        for r, s in train_rows(ctx, "seeds")
+    ]  # fmt: skip
+    header = ["device", "physics", "task", "envs", "seeds", "epoch s", "x one seed", "env steps/s, all seeds"]
+    return tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts seeds"))
+
+
+def train_to90(ctx: Context) -> str:
+    """E0 trained to 90% eval success, one seed (``bench_train --parts to90``), and the figures drawn from it."""
+    rows = []
+    for r, t in train_rows(ctx, "to90"):
+        success = t["eval_success_by_epoch"]
+        if t["reached_epoch"]:
+            reached = f"epoch {t['reached_epoch']} ({num(t['env_steps'])} env steps)"
+        else:
+            reached = f"not within {len(success)} epochs"
+        rows.append((r, [
+            r.device, r.physics(t), t["env"], num(t["num_envs"]), num(t["updates_per_cycle"]), reached,
+            num(success[-1], 2) if success else "-", num(t["wall_s_without_compile"]), num(t["compile_s"]),
+            num(t["wall_s_with_compile"]),
+        ]))  # fmt: skip
+    header = ["device", "physics", "task", "envs", "updates/cycle", "90% reached", "last eval success",
+              "training s", "compile s", "total s"]  # fmt: skip
+    table = tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts to90"))
+    figures = [f"![{p.name}]({ctx.link(p)})" for p in sorted(ctx.results.glob("to90_*.png"))] if rows else []
+    return with_notes(table, figures)
+
+
+def train_profile(ctx: Context) -> str:
+    """Each stage's share of an epoch (``bench_train --parts profile``: what ``experiments.cost`` reads)."""
+    found = train_rows(ctx, "profile")
+    stages = list(dict.fromkeys(k for _, p in found for k in p["epoch_share"]))
+    rows = [
+        (r, [r.device, r.physics(p), p["exp"], p["env"], f"{p['num_envs']} x {p['seeds']}",
+             num(p["epoch_s_median"], 2), *(pct(p["epoch_share"].get(s)) for s in stages), num(p["compile_s"], 1)])
+        for r, p in found
+    ]  # fmt: skip
+    header = ["device", "physics", "exp", "task", "envs x seeds", "epoch s", *stages, "compile s"]
+    return tabled(header, rows, none_yet("bench_train_profile_*.json", "experiments/gpu_benchmarks.sh OUT profile"))
+
+
+# ---------------------------------------------------------------- replay, agent, compile, scaling
+
+
+def replay_costs(ctx: Context) -> str:
+    """PHES sampling and priority updates per gradient step against uniform HER and a DDPG update (``bench_replay``)."""
+    rows = []
+    for r in ctx.records("bench_replay*.json"):
+        us = {(x["capacity"], x["batch"], x["name"]): x["us"] for x in r.data["results"]}
+        per = {(t["capacity"], t["batch"], t["branching"], t["variant"]): t for t in r.data["targets"]}
+        for capacity, batch, branching in dict.fromkeys((c, b, f) for c, b, f, _ in per):
+            cells = [r.device, num(capacity), num(batch), num(us.get((capacity, batch, "her/sample")), 1),
+                     num(us.get((capacity, batch, "ddpg/update")), 1), str(branching)]  # fmt: skip
+            for variant in ("sample+update", "cycle"):
+                t = per.get((capacity, batch, branching, variant))
+                cells.append("-" if t is None else
+                             f"{num(t['us'], 1)} ({pct(t['fraction_of_ddpg'])}, {num(t['ratio_to_uniform'], 2)}x)")
+            rows.append((r, cells))
+    header = ["device", "transitions", "batch", "uniform HER sample us", "DDPG update us", "tree fan-out",
+              "PHES sample + priority update us (of DDPG, x uniform)",
+              "PHES, a cycle's batches at once, us per step (of DDPG, x uniform)"]  # fmt: skip
+    return tabled(header, rows, none_yet("bench_replay_*.json", "python -m experiments.bench_replay"))
+
+
+def network_text(network: dict[str, Any]) -> str:
+    """A network config in a few words: kind and widths."""
+    head = f"{network['layers']} x {network['hidden']}"
+    if network["kind"] == "mlp":
+        return f"mlp {head}"
+    return f"attention, embed {network['embed_dim']}, {network['heads']} heads, head {head}"
+
+
+def update_ms(r: Record) -> dict[tuple[str, int, str], float]:
+    """``{(variant, batch, measure): ms per update}`` of a ``bench_agent`` record."""
+    return {(x["variant"], x["batch"], x["measure"]): x["ms_per_update"] for x in r.data["results"]}
+
+
+def agent_costs(ctx: Context) -> str:
+    """Milliseconds per DDPG update of each network variant (``bench_agent``)."""
+    rows = []
+    for r in ctx.records("bench_agent*.json"):
+        ms = update_ms(r)
+        for (variant, batch, measure), value in ms.items():
+            v, mlp = r.data["variants"][variant], ms.get(("mlp", batch, measure))
+            rows.append((r, [
+                r.device, variant, network_text(v["network"]), num(v["params"]["total"]), num(batch), measure,
+                num(value, 3), num(value / mlp, 2) if mlp else "-",
+            ]))  # fmt: skip
+    header = ["device", "variant", "network", "parameters", "batch", "measure", "ms per update", "x mlp"]
+    return tabled(header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
+
+
+def compile_split(ctx: Context) -> str:
+    """The evaluation rollout's share of the epoch's compile (``experiments.compile_split``)."""
+    rows = [
+        (r, [r.device, r.physics(), d["exp"], d["env"], num(d["sizes"]["num_envs"]), num(d["epoch"]["lower_s"], 1),
+             num(d["epoch"]["compile_s"], 1), num(d["evaluate"]["compile_s"], 1),
+             pct(d["evaluate_share"]["compile_s"]), pct(d["evaluate_share"]["hlo_chars"])])
+        for r in ctx.records("compile_split*.json")
+        for d in [r.data]
+    ]  # fmt: skip
+    header = ["device", "physics", "exp", "task", "envs", "epoch lowering s", "epoch compile s",
+              "evaluation compile s", "evaluation's share of the compile", "of the HLO"]  # fmt: skip
+    return tabled(header, rows, none_yet("compile_split_*.json", "python -m experiments.compile_split"))
+
+
+def scaling(ctx: Context) -> str:
+    """Whole-loop env steps/s on 1, 2, 4, 8 devices (``experiments.bench_scaling``)."""
+    rows = [
+        (r, [f"{r.data['num_devices']} x {r.device}", part, s["exp"], s["env"], str(s["devices"]),
+             f"{s['mesh']['runs']} x {s['mesh']['envs']}", num(s["sps"]), num(s["speedup"], 2),
+             num(s["efficiency"], 2), num(s["compile_s"], 1)])
+        for r in ctx.records("bench_scaling*.json")
+        for part in ("runs", "envs")
+        for s in r.data.get(part, [])
+    ]  # fmt: skip
+    header = ["host", "split", "exp", "task", "devices", "mesh runs x envs", "env steps/s", "speed-up", "efficiency",
+              "compile s"]  # fmt: skip
+    return tabled(header, rows, none_yet("bench_scaling_*.json", "python -m experiments.bench_scaling"))
+
+
+# ---------------------------------------------------------------- fidelity
+
+
+def fidelity_tasks(ctx: Context) -> list[tuple[Record, str, str, dict[str, Any]]]:
+    """``(record, physics, task, entry)`` of every task of every ``experiments.fidelity`` record.
+
+    ``physics`` names the implementation and the record's other overrides (``mjx-warp (puck=prism)``).
+    """
+    out = []
+    for r in ctx.records("fidelity*.json"):
+        overrides = settings(r.data.get("overrides", {}))
+        for task, t in r.data["tasks"].items():
+            out.append((r, t["physics"] if overrides == "default" else f"{t['physics']} ({overrides})", task, t))
+    return out
+
+
+def free_space(ctx: Context) -> str:
+    """Free-space grip paths against the original's recording and MuJoCo C on the same MJCF."""
+    rows = []
+    for r, physics, task, t in fidelity_tasks(ctx):
+        runs = {k: v for k, v in t["sequences_mm"].items() if k.startswith("free")}
+        rows.append((r, [
+            physics, task, num(t["initial_grip_mm"], 3), ", ".join(runs),
+            joined((v["grip_max"] for v in runs.values()), 3),
+            joined((v["grip_max_vs_mujoco_c"] for v in runs.values()), 3),
+            joined((v["grip_max_mujoco_c"] for v in runs.values()), 3),
+        ]))  # fmt: skip
+    header = ["physics", "task", "initial grip mm", "runs", "grip path max mm vs the original",
+              "vs MuJoCo C (same MJCF)", "MuJoCo C vs the original"]  # fmt: skip
+    return tabled(header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
+
+
+def contact_runs(ctx: Context) -> str:
+    """The scripted contact runs (push, grasp, strike): where the object ends, against the original."""
+    rows = [
+        (r, [physics, task, name, num(v["object_final"], 2),
+             f"{num(v['object_moved'], 1)} ({num(v['object_moved_ref'], 1)})",
+             f"{num(v['lift'], 1)} ({num(v['lift_ref'], 1)})", num(v["grip_max"], 3)])
+        for r, physics, task, t in fidelity_tasks(ctx)
+        for name, v in t["sequences_mm"].items()
+        if not name.startswith("free")
+    ]  # fmt: skip
+    header = ["physics", "task", "run", "object ends mm from the original's", "object moved mm (original)",
+              "rise mm (original)", "grip path max mm"]  # fmt: skip
+    return tabled(header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
+
+
+def model_ablation(ctx: Context) -> str:
+    """MuJoCo C replaying the original's recording on the original MJCF and its variants (``model_ablation``)."""
+    used = ctx.records("model_ablation*.json")
+    rows = []
+    for r in used:
+        for variant, tasks in r.data["rows"].items():
+            every = [v for runs in tasks.values() for v in runs.values()]
+            cells = [span(list(tasks[t].values()), 3) if t in tasks else "-" for t in TASKS]
+            rows.append((r, [variant, *cells, span(every, 3)]))
+    table = tabled(["MJCF", *TASKS, "every run"], rows,
+                   none_yet("model_ablation_*.json", "python -m experiments.model_ablation"))  # fmt: skip
+    about = [f"`{r.file}`: {r.data['metric']}, {r.data['engine']}, replaying a recording made on MuJoCo "
+             f"{r.data['recorded_on']['mujoco']}." for r in used]  # fmt: skip
+    return with_notes(table, about)
+
+
+def iterations(ctx: Context) -> str:
+    """Fidelity under solver iterations and other physics settings (``experiments.fidelity_iterations``)."""
+    rows = []
+    for r in ctx.records("fidelity_iterations*.jsonl"):
+        d, runs = r.data, r.data["sequences_mm"]
+        contact = {k: v for k, v in runs.items() if "object_final_mm" in v and not k.startswith("free")}
+        rows.append((r, [
+            d["task"], r.physics(), f"{d['iterations']} / {d['ls_iterations']}", settings(d.get("overrides", {})),
+            ", ".join(runs), joined((v["grip_max_mm"] for v in runs.values()), 2),
+            ", ".join(f"{k} {num(v['object_final_mm'], 1)}" for k, v in contact.items()) or "-",
+            num(max(v.get("lift_mm", 0.0) for v in runs.values()), 1),
+        ]))  # fmt: skip
+    header = ["task", "physics", "iterations / line search", "other settings", "runs", "grip path max mm",
+              "object ends mm from the original's", "largest object rise mm"]  # fmt: skip
+    command = "python -m experiments.fidelity_iterations"
+    return tabled(header, rows, none_yet("fidelity_iterations_*.jsonl", command))
+
+
+def scripted_transfer(ctx: Context) -> str:
+    """Hand-written controllers on MJX and on the original, with the interval of the difference."""
+    rows = []
+    for r in ctx.records("scripted_transfer*.json"):
+        for task, t in r.data["tasks"].items():
+            low, high = t["original_minus_mjx_95"]
+            yaw = t.get("final_abs_yaw")
+            turn = "-" if yaw is None else " / ".join(
+                f"{num(yaw[side]['mean'], 2)}, {num(yaw[side]['p90'], 2)}, {pct(yaw[side]['over_0.3'])}"
+                for side in ("mjx", "original"))  # fmt: skip
+            rows.append((r, [
+                task, f"mjx-{r.data['impl']}", num(r.data["episodes"]), num(t["mjx_success"], 3),
+                num(t["original_success"], 3), f"[{num(low, 3)}, {num(high, 3)}]", "yes" if t["agree"] else "no", turn,
+            ]))  # fmt: skip
+    header = ["task", "physics", "episodes", "success on MJX", "on the original", "original - MJX, 95% interval",
+              "interval holds 0", "object's final yaw rad: mean, p90, over 0.3 rad (MJX / original)"]  # fmt: skip
+    return tabled(header, rows, none_yet("scripted_transfer_*.json", "python -m experiments.scripted_transfer"))
+
+
+def policy_transfer(ctx: Context) -> str:
+    """Trained policies played on MJX and on the original (``phes_jax.evaluate``'s ``transfer.json``)."""
+    used = ctx.records("transfer_*.json")
+    rows = [
+        (r, [d["env"], str(d["epoch"]), str(len(d["runs"])), num(d["episodes"]), d["mjx"]["physics"],
+             num(d["mjx"]["mean"], 2), d["gymnasium"]["env_id"], num(d["gymnasium"]["mean"], 2)])
+        for r in used
+        for d in [r.data]
+    ]  # fmt: skip
+    header = ["task", "epoch", "runs", "episodes per run", "physics", "success on MJX", "original", "success there"]
+    trained = [f"`{r.file}`: trained by {r.data['trained_by']}." for r in used if "trained_by" in r.data]
+    return with_notes(tabled(header, rows, none_yet("transfer_*.json", "python -m phes_jax.evaluate RUN")), trained)
+
+
+# ---------------------------------------------------------------- README
+
+
+def headline(ctx: Context) -> str:
+    """The README's few speed figures, one row per device, physics and model they were measured on."""
+    rows: list[tuple[Record, list[str]]] = []
+    best: dict[tuple, tuple[float, int, Record]] = {}
+    for r, physics, spec, timings in env_entries(ctx, "tasks"):
+        for t in timings if spec == "FetchPush" else []:
+            key = (r.device, physics, r.model)
+            if key not in best or t["steps_per_s"] > best[key][0]:
+                best[key] = (t["steps_per_s"], t["batch"], r)
+    for (device, physics, _), (sps, batch, r) in best.items():
+        rows.append((r, ["FetchPush env steps/s, the best of the env counts timed", f"{num(sps)} at {num(batch)} envs", device,
+                         physics]))  # fmt: skip
+    fastest: dict[tuple, tuple[dict[str, Any], Record]] = {}
+    for r, t in train_rows(ctx, "to90"):
+        key = (r.device, r.physics(t), r.model)
+        if t["env"] == "FetchPush" and t["reached_epoch"] and (
+            key not in fastest or t["wall_s_without_compile"] < fastest[key][0]["wall_s_without_compile"]
+        ):
+            fastest[key] = (t, r)
+    for (device, physics, _), (t, r) in fastest.items():
+        figure = f"{num(t['wall_s_without_compile'])} s of training + {num(t['compile_s'])} s compile"
+        rows.append((r, ["E0 learns FetchPush to 90% eval success, one seed", f"{figure} ({t['num_envs']} envs)",
+                         device, physics]))  # fmt: skip
+    branching = cfg.load_preset("E1")["replay"]["tree_branching"]
+    for r in ctx.records("bench_replay*.json"):
+        for t in r.data["targets"]:
+            if (t["capacity"], t["batch"], t["branching"], t["variant"]) == (1_000_000, 4096, branching, "sample+update"):
+                figure = f"{num(t['us'], 1)} us, {pct(t['fraction_of_ddpg'])} of a DDPG update"
+                what = "PHES sample + priority update per gradient step (1e6 transitions, batch 4096)"
+                rows.append((r, [what, figure, r.device, "-"]))
+    for r in ctx.records("bench_agent*.json"):
+        pair = [update_ms(r).get((v, 4096, "full")) for v in ("mlp", "attn_matched")]
+        if None not in pair:
+            what = "DDPG update, batch 4096: MLP / size-matched cross-attention"
+            rows.append((r, [what, f"{joined(pair, 2)} ms", r.device, "-"]))
+    by_cpu: dict[tuple[str, str], tuple[Record, list[float]]] = {}
+    for r, run in original_runs(ctx):
+        if "FetchPush" in run:
+            by_cpu.setdefault((r.file, cpu_text(run)), (r, []))[1].append(run["FetchPush"]["single_core_sps"])
+    for (_, cpu), (r, sps) in by_cpu.items():
+        rows.append((r, ["the original FetchPush (MuJoCo C), env steps/s on one CPU core", span(sps, 0), cpu, "-"]))
+    link = ctx.link(ctx.root / "docs" / "BENCHMARKS.md")
+    table = tabled(["what", "figure", "device", "physics"], rows, "No speed figures yet.")
+    return f"{table}\n\nEvery table, how it was measured and how to measure it anew: [docs/BENCHMARKS.md]({link})."
+
+
+def ablation_results(ctx: Context) -> str:
+    """The study's final success per task and experiment (IQM over seeds, as in its report) and its curves."""
+    from experiments import ablation, report  # the report's statistics (rliable)
+
+    folder = ctx.results / "ablation"
+    grid = ablation.load_grid(ctx.root / "experiments" / "ablation.json")
+    runs = report.load_runs(folder)
+    report_link, guide = ctx.link(folder / report.REPORT), ctx.link(ctx.root / "docs" / "ABLATION.md")
+    if not any((t, e) in runs for t in grid.task_names for e in grid.experiments):
+        return (
+            f"The E0-E3 grid (`experiments/ablation.json`: {', '.join(grid.task_names)}, {grid.seeds} seeds each) "
+            "has not been run yet. `make ablation` runs it on a GPU, pair after pair (or a part of it: "
+            '`make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"`), and rebuilds its '
+            f"[report]({report_link}); `make docs` then puts its table and learning curves here. "
+            f"[docs/ABLATION.md]({guide}) says what it runs."
+        )
+    rows = []
+    for task in grid.task_names:
+        cells = []
+        for exp in grid.experiments:
+            r = runs.get((task, exp))
+            cells.append("not run" if r is None else str(report.iqm(r.final(SUCCESS), 2000, 0)))
+        rows.append([task, *cells])
+    figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted(folder.glob("curves_*.png"))]
+    text = (
+        "Final eval success (last epoch), interquartile mean over seeds [95% stratified-bootstrap interval], "
+        f"from `experiments/results/ablation/`; the [report]({report_link}) has the rest."
+    )
+    return with_notes(text, [markdown_table(["task", *grid.experiments], rows), *figures])
+
+
+BLOCKS: dict[str, Callable[[Context], str]] = {
+    "ablation": ablation_results,
+    "headline": headline,
+    "env-speed": env_speed,
+    "env-presets": env_presets,
+    "env-profile": env_profile,
+    "original-speed": original_speed,
+    "train-sps": train_sps,
+    "train-seeds": train_seeds,
+    "train-to90": train_to90,
+    "train-profile": train_profile,
+    "replay": replay_costs,
+    "agent": agent_costs,
+    "compile": compile_split,
+    "scaling": scaling,
+    "free-space": free_space,
+    "contact": contact_runs,
+    "model-ablation": model_ablation,
+    "iterations": iterations,
+    "scripted-transfer": scripted_transfer,
+    "policy-transfer": policy_transfer,
+}
+
+
+# ---------------------------------------------------------------- the docs
+
+
+def docs(root: Path) -> list[Path]:
+    """The files that may hold generated blocks: ``README.md`` and ``docs/*.md``."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+def block_names(text: str) -> list[str]:
+    """The names of the generated blocks of ``text``, in order."""
+    return [m["name"] for m in BLOCK.finditer(text)]
+
+
+def render(text: str, ctx: Context) -> str:
+    """``text`` with every generated block rebuilt from the results.
+
+    Raises:
+      DocsError: a block with no builder, or a begin marker without its end (or the reverse).
+    """
+    begins, ends = re.findall(r"<!-- begin generated: ([\w-]+)", text), re.findall(r"<!-- end generated: ([\w-]+)", text)
+    if begins != ends or len(begins) != len(block_names(text)):
+        raise DocsError(f"{ctx.doc}: generated-block markers do not pair up (begin: {begins}, end: {ends})")
+    unknown = sorted(set(begins) - set(BLOCKS))
+    if unknown:
+        raise DocsError(f"{ctx.doc}: no builder for block(s) {unknown}; known: {sorted(BLOCKS)}")
+
+    def rebuild(m: re.Match) -> str:
+        name = m["name"]
+        return f"{BEGIN.format(name=name)}\n{BLOCKS[name](ctx).strip()}\n{END.format(name=name)}"
+
+    return BLOCK.sub(rebuild, text)
+
+
+def build(root: Path = ROOT, results: Path | None = None) -> dict[Path, tuple[str, str]]:
+    """``{doc: (committed text, rebuilt text)}`` of every doc with generated blocks.
+
+    Args:
+      root: the repository (its ``README.md`` and ``docs/``).
+      results: the results folder (default: ``root/experiments/results``).
+    """
+    results = root / RESULTS if results is None else results
+    out = {}
+    for doc in docs(root):
+        text = doc.read_text()
+        if block_names(text):
+            out[doc] = (text, render(text, Context(root, results, doc)))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command; returns 0, 1 (``--check``: out of date) or 2 (a bad block)."""
+    p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", type=Path, default=ROOT, help="the repository (default: this one)")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a generated block is out of date")
+    args = p.parse_args(argv)
+    try:
+        built = build(args.root)
+    except DocsError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    changed = [doc for doc, (old, new) in built.items() if old != new]
+    if args.check:
+        for doc in changed:
+            print(f"{PROG}: {doc.relative_to(args.root)} is out of date: run make docs", file=sys.stderr)
+        return 1 if changed else 0
+    for doc in changed:
+        doc.write_text(built[doc][1])
+    print(f"{PROG}: {len(built)} docs with generated blocks, {len(changed)} rewritten")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
