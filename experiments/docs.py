@@ -134,23 +134,29 @@ def settings(overrides: dict[str, Any], leave_out: Sequence[str] = ("impl",)) ->
     return text or "default"
 
 
-def tabled(header: Sequence[str], rows: Sequence[tuple[Record, list[str]]], empty: str) -> str:
-    """A table of ``(record, cells)`` rows, each ending with its record's file; ``empty`` without rows.
+def tabled(
+    ctx: Context, header: Sequence[str], rows: Sequence[tuple[Record, list[str]]], empty: str, files: bool = True
+) -> str:
+    """A table of ``(record, cells)`` rows, each ending with a link to its record's file; ``empty`` without rows.
 
     Where a row's record was measured on an earlier Fetch model, a ``model`` column says which rows
     were, and each distinct ``earlier_model`` entry is quoted under the table with its files.
+    ``files=False`` leaves out the file column (the notes still name the files).
     """
     if not rows:
         return empty
     earlier = any(r.model == "earlier" for r, _ in rows)
-    header = [*header, *(["model"] if earlier else []), "file"]
-    body = [[*cells, *([r.model] if earlier else []), f"`{r.file}`"] for r, cells in rows]
+    header = [*header, *(["model"] if earlier else []), *(["file"] if files else [])]
+    body = [
+        [*cells, *([r.model] if earlier else []), *([f"[`{r.file}`]({ctx.link(ctx.results / r.file)})"] if files else [])]
+        for r, cells in rows
+    ]
     notes: dict[str, list[str]] = {}
     for r, _ in rows:
         if EARLIER in r.data and r.file not in notes.setdefault(r.data[EARLIER], []):
             notes[r.data[EARLIER]].append(r.file)
     lines = [markdown_table(header, body)]
-    lines += [f"*earlier* ({', '.join(f'`{f}`' for f in files)}): {note}." for note, files in notes.items()]
+    lines += [f"*earlier* ({', '.join(f'`{n}`' for n in names)}): {note}." for note, names in notes.items()]
     return "\n\n".join(lines)
 
 
@@ -197,7 +203,7 @@ def env_speed(ctx: Context) -> str:
         for t in timings
     ]
     header = ["device", "physics", "task", "envs", "env steps/s", "compile s"]
-    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs"))
+    return tabled(ctx, header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs"))
 
 
 def env_presets(ctx: Context) -> str:
@@ -209,7 +215,7 @@ def env_presets(ctx: Context) -> str:
         cells = [r.device, physics, name, settings(entry["overrides"]), num(speed["batch"]), num(speed["steps_per_s"])]
         rows.append((r, [*cells, passes]))
     header = ["device", "physics", "preset", "overrides", "envs", "env steps/s", "fidelity bounds hold"]
-    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --presets"))
+    return tabled(ctx, header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --presets"))
 
 
 def env_profile(ctx: Context) -> str:
@@ -220,7 +226,7 @@ def env_profile(ctx: Context) -> str:
         for stage, ms in p["ms"].items()
     ]
     header = ["device", "physics", "preset", "envs", "stage", "ms", "share"]
-    return tabled(header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --profile"))
+    return tabled(ctx, header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --profile"))
 
 
 def cpu_text(run: dict[str, Any]) -> str:
@@ -248,7 +254,7 @@ def original_speed(ctx: Context) -> str:
     header = ["CPU", "task", "env steps/s, one core", "env steps/s, vector env"]
     command = "python -m experiments.bench_envs --original-python .venv-ref/bin/python"
     notes = dict.fromkeys(f"`{r.file}`: {r.data['note']}" for r, _ in runs if "note" in r.data)
-    return with_notes(tabled(header, rows, none_yet("bench_original_*.json", command)), notes)
+    return with_notes(tabled(ctx, header, rows, none_yet("bench_original_*.json", command)), notes)
 
 
 # ---------------------------------------------------------------- training (bench_train)
@@ -269,7 +275,7 @@ def train_sps(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["device", "physics", "exp", "task", "envs", "cycles x updates x batch", "env steps/s", "epoch s",
               "compile s"]  # fmt: skip
-    return tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts sps"))
+    return tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts sps"))
 
 
 def train_seeds(ctx: Context) -> str:
@@ -280,7 +286,7 @@ def train_seeds(ctx: Context) -> str:
         for r, s in train_rows(ctx, "seeds")
     ]  # fmt: skip
     header = ["device", "physics", "task", "envs", "seeds", "epoch s", "x one seed", "env steps/s, all seeds"]
-    return tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts seeds"))
+    return tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts seeds"))
 
 
 def train_to90(ctx: Context) -> str:
@@ -299,7 +305,7 @@ def train_to90(ctx: Context) -> str:
         ]))  # fmt: skip
     header = ["device", "physics", "task", "envs", "updates/cycle", "90% reached", "last eval success",
               "training s", "compile s", "total s"]  # fmt: skip
-    table = tabled(header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts to90"))
+    table = tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts to90"))
     figures = [f"![{p.name}]({ctx.link(p)})" for p in sorted(ctx.results.glob("to90_*.png"))] if rows else []
     return with_notes(table, figures)
 
@@ -314,7 +320,7 @@ def train_profile(ctx: Context) -> str:
         for r, p in found
     ]  # fmt: skip
     header = ["device", "physics", "exp", "task", "envs x seeds", "epoch s", *stages, "compile s"]
-    return tabled(header, rows, none_yet("bench_train_profile_*.json", "experiments/gpu_benchmarks.sh OUT profile"))
+    return tabled(ctx, header, rows, none_yet("bench_train_profile_*.json", "experiments/gpu_benchmarks.sh OUT profile"))
 
 
 # ---------------------------------------------------------------- replay, agent, compile, scaling
@@ -337,7 +343,7 @@ def replay_costs(ctx: Context) -> str:
     header = ["device", "transitions", "batch", "uniform HER sample us", "DDPG update us", "tree fan-out",
               "PHES sample + priority update us (of DDPG, x uniform)",
               "PHES, a cycle's batches at once, us per step (of DDPG, x uniform)"]  # fmt: skip
-    return tabled(header, rows, none_yet("bench_replay_*.json", "python -m experiments.bench_replay"))
+    return tabled(ctx, header, rows, none_yet("bench_replay_*.json", "python -m experiments.bench_replay"))
 
 
 def network_text(network: dict[str, Any]) -> str:
@@ -365,7 +371,7 @@ def agent_costs(ctx: Context) -> str:
                 num(value, 3), num(value / mlp, 2) if mlp else "-",
             ]))  # fmt: skip
     header = ["device", "variant", "network", "parameters", "batch", "measure", "ms per update", "x mlp"]
-    return tabled(header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
+    return tabled(ctx, header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
 
 
 def compile_split(ctx: Context) -> str:
@@ -379,7 +385,7 @@ def compile_split(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["device", "physics", "exp", "task", "envs", "epoch lowering s", "epoch compile s",
               "evaluation compile s", "evaluation's share of the compile", "of the HLO"]  # fmt: skip
-    return tabled(header, rows, none_yet("compile_split_*.json", "python -m experiments.compile_split"))
+    return tabled(ctx, header, rows, none_yet("compile_split_*.json", "python -m experiments.compile_split"))
 
 
 def scaling(ctx: Context) -> str:
@@ -394,7 +400,7 @@ def scaling(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["host", "split", "exp", "task", "devices", "mesh runs x envs", "env steps/s", "speed-up", "efficiency",
               "compile s"]  # fmt: skip
-    return tabled(header, rows, none_yet("bench_scaling_*.json", "python -m experiments.bench_scaling"))
+    return tabled(ctx, header, rows, none_yet("bench_scaling_*.json", "python -m experiments.bench_scaling"))
 
 
 # ---------------------------------------------------------------- fidelity
@@ -426,7 +432,7 @@ def free_space(ctx: Context) -> str:
         ]))  # fmt: skip
     header = ["physics", "task", "initial grip mm", "runs", "grip path max mm vs the original",
               "vs MuJoCo C (same MJCF)", "MuJoCo C vs the original"]  # fmt: skip
-    return tabled(header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
+    return tabled(ctx, header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
 
 
 def contact_runs(ctx: Context) -> str:
@@ -441,7 +447,7 @@ def contact_runs(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["physics", "task", "run", "object ends mm from the original's", "object moved mm (original)",
               "rise mm (original)", "grip path max mm"]  # fmt: skip
-    return tabled(header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
+    return tabled(ctx, header, rows, none_yet("fidelity_*.json", "python -m experiments.fidelity"))
 
 
 def model_ablation(ctx: Context) -> str:
@@ -453,7 +459,7 @@ def model_ablation(ctx: Context) -> str:
             every = [v for runs in tasks.values() for v in runs.values()]
             cells = [span(list(tasks[t].values()), 3) if t in tasks else "-" for t in TASKS]
             rows.append((r, [variant, *cells, span(every, 3)]))
-    table = tabled(["MJCF", *TASKS, "every run"], rows,
+    table = tabled(ctx, ["MJCF", *TASKS, "every run"], rows,
                    none_yet("model_ablation_*.json", "python -m experiments.model_ablation"))  # fmt: skip
     about = [f"`{r.file}`: {r.data['metric']}, {r.data['engine']}, replaying a recording made on MuJoCo "
              f"{r.data['recorded_on']['mujoco']}." for r in used]  # fmt: skip
@@ -475,7 +481,7 @@ def iterations(ctx: Context) -> str:
     header = ["task", "physics", "iterations / line search", "other settings", "runs", "grip path max mm",
               "object ends mm from the original's", "largest object rise mm"]  # fmt: skip
     command = "python -m experiments.fidelity_iterations"
-    return tabled(header, rows, none_yet("fidelity_iterations_*.jsonl", command))
+    return tabled(ctx, header, rows, none_yet("fidelity_iterations_*.jsonl", command))
 
 
 def scripted_transfer(ctx: Context) -> str:
@@ -494,7 +500,7 @@ def scripted_transfer(ctx: Context) -> str:
             ]))  # fmt: skip
     header = ["task", "physics", "episodes", "success on MJX", "on the original", "original - MJX, 95% interval",
               "interval holds 0", "object's final yaw rad: mean, p90, over 0.3 rad (MJX / original)"]  # fmt: skip
-    return tabled(header, rows, none_yet("scripted_transfer_*.json", "python -m experiments.scripted_transfer"))
+    return tabled(ctx, header, rows, none_yet("scripted_transfer_*.json", "python -m experiments.scripted_transfer"))
 
 
 def policy_transfer(ctx: Context) -> str:
@@ -508,14 +514,17 @@ def policy_transfer(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["task", "epoch", "runs", "episodes per run", "physics", "success on MJX", "original", "success there"]
     trained = [f"`{r.file}`: trained by {r.data['trained_by']}." for r in used if "trained_by" in r.data]
-    return with_notes(tabled(header, rows, none_yet("transfer_*.json", "python -m phes_jax.evaluate RUN")), trained)
+    return with_notes(tabled(ctx, header, rows, none_yet("transfer_*.json", "python -m phes_jax.evaluate RUN")), trained)
 
 
 # ---------------------------------------------------------------- README
 
 
 def headline(ctx: Context) -> str:
-    """The README's few speed figures, one row per device, physics and model they were measured on."""
+    """The README's few speed figures, one row per device and physics they were measured on.
+
+    A figure measured on the current Fetch model replaces those of earlier models.
+    """
     rows: list[tuple[Record, list[str]]] = []
     best: dict[tuple, tuple[float, int, Record]] = {}
     for r, physics, spec, timings in env_entries(ctx, "tasks"):
@@ -555,8 +564,10 @@ def headline(ctx: Context) -> str:
             by_cpu.setdefault((r.file, cpu_text(run)), (r, []))[1].append(run["FetchPush"]["single_core_sps"])
     for (_, cpu), (r, sps) in by_cpu.items():
         rows.append((r, ["the original FetchPush (MuJoCo C), env steps/s on one CPU core", span(sps, 0), cpu, "-"]))
+    current = {cells[0] for r, cells in rows if r.model == "current"}
+    rows = [(r, cells) for r, cells in rows if r.model == "current" or cells[0] not in current]
     link = ctx.link(ctx.root / "docs" / "BENCHMARKS.md")
-    table = tabled(["what", "figure", "device", "physics"], rows, "No speed figures yet.")
+    table = tabled(ctx, ["what", "figure", "device", "physics"], rows, "No speed figures yet.", files=False)
     return f"{table}\n\nEvery table, how it was measured and how to measure it anew: [docs/BENCHMARKS.md]({link})."
 
 
