@@ -1,10 +1,10 @@
-# phes_jax: install / test / run / bench / reference / ablation
+# phes_jax: install / test / run / bench / reference / ablation / docs
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv fidelity ablation ablation-report gpu-bundle
+.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -59,19 +59,25 @@ bench: install reference-venv
 # Pass a selection with ABLATION_ARGS, e.g. make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"
 ablation: install
 	$(BIN)/python -m experiments.ablation $(ABLATION_ARGS)
-	$(BIN)/python -m experiments.report
+	$(MAKE) docs
 
-ablation-report: install
-	$(BIN)/python -m experiments.report
+ablation-report: docs
 
-# What the GPU image (Python 3.12, jax and flax preinstalled, no network) lacks, packed for the device's
-# carry: .gpu/site.tgz (this project's physics packages), .gpu/ref.tgz (the original, for bench_envs) and
-# .gpu/warp/p00..p02 (warp-lang 1.18.0, MJX-Warp's runtime: its 149 MB wheel, less the CPU JIT, with
-# warp.so xz-compressed, in three parts of 28 MB that go with three consecutive device calls;
-# experiments/gpu/warp-parts.sh, about 8 minutes once, then cached). experiments/gpu_benchmarks.sh
-# unpacks and installs them; its header gives the order of the calls. The MuJoCo viewer (experimental/), MJX's test data and the
-# asset trees of non-Fetch robots are left out to fit the carry limit (gymnasium_robotics imports pettingzoo
-# for its multi-agent envs at import time, so it travels too).
+# The ablation's REPORT.md, then every generated table of README.md and docs/, from experiments/results/
+# (tests/test_docs.py fails while one is out of date).
+docs: install
+	$(BIN)/python -m experiments.report
+	$(BIN)/python -m experiments.docs
+
+# For a GPU host without internet access (docs/GPU.md): what a Python 3.12 image with jax, flax, optax,
+# chex, orbax, numpy, scipy and matplotlib lacks, packed into .gpu/: site.tgz (this project's physics
+# packages), ref.tgz (the original gymnasium-robotics envs, for bench_envs and evaluate) and warp/
+# (warp-lang 1.18.0, MJX-Warp's runtime: its wheel less the CPU JIT, warp.so xz-compressed, in
+# WARP_PARTS files; experiments/gpu/warp-parts.sh, about 8 minutes once, then cached).
+# experiments/gpu_benchmarks.sh unpacks and installs them. The MuJoCo viewer (experimental/), MJX's test
+# data and the asset trees of non-Fetch robots are left out to keep the bundle small (gymnasium_robotics
+# imports pettingzoo for its multi-agent envs at import time, so it is packed too).
+WARP_PARTS ?= 3
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
@@ -82,4 +88,4 @@ gpu-bundle:
 	rm -rf .gpu/site/mujoco/experimental .gpu/site/mujoco/mjx/test_data .gpu/ref/mujoco/experimental
 	cd .gpu/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
 	tar czf .gpu/site.tgz -C .gpu/site . && tar czf .gpu/ref.tgz -C .gpu/ref . && rm -rf .gpu/site .gpu/ref
-	bash experiments/gpu/warp-parts.sh .gpu/warp 3
+	bash experiments/gpu/warp-parts.sh .gpu/warp $(WARP_PARTS)

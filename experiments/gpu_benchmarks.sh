@@ -1,18 +1,16 @@
 #!/usr/bin/env bash
-# The GPU measurements, in parts that each fit one device command (10 minutes).
-# Each part runs under its own time limit (seconds, from the environment) and
-# each benchmark script rewrites its JSON as it goes, so a limit hit keeps what
-# was measured. Everything written lands in OUT_DIR, packed into OUT_DIR.tgz
-# at the end (the device tool returns at most 8 files).
+# The GPU measurements, in parts; each part runs under its own time limit (seconds, from the
+# environment) and each benchmark script rewrites its JSON as it goes, so a part stopped by its
+# limit keeps what it measured. Everything written lands in OUT_DIR, packed into OUT_DIR.tgz at
+# the end. docs/GPU.md describes the whole procedure.
 #
-# Usage, on the GPU machine from the repo root:
-#   experiments/gpu_benchmarks.sh OUT_DIR PART [PART ...]
+# Usage, on the GPU host from the repository root:
+#   bash experiments/gpu_benchmarks.sh OUT_DIR PART [PART ...]
 # PARTs:
 #   replay    bench_replay's full grid                         (REPLAY_S, default 120)
 #   agent     bench_agent, every variant and batch size         (AGENT_S, 100)
 #   warmup    compiles MJX-Warp's kernels of WARMUP_TASKS, one process per task at once, none holding
-#             more GPU memory than it uses (WARMUP_S, 300; the kernels are cached in ~/.cache/warp for as
-#             long as the machine lives)
+#             more GPU memory than it uses (WARMUP_S, 300; the kernels are cached in ~/.cache/warp)
 #   envs      bench_envs: ENVS_TASKS at ENVS_BATCHES on ENVS_IMPLS (one process each; MJX-JAX at
 #             ENVS_JAX_BATCHES), FetchPush presets ENVS_PRESETS at the last size, stage profile of
 #             ENVS_PROFILE (MJX-JAX), the original on the host CPU (ENVS_ORIGINAL=1) (ENVS_S, 330)
@@ -24,21 +22,18 @@
 #             experiment on FetchPush, E0's physics on PROFILE_TASKS): OUT/bench_train_profile.json, the record
 #             experiments.cost estimates GPU minutes from (PROFILE_S, 400)
 #   cell      experiments.ablation CELL_ARGS (e.g. "--tasks FetchPush --exps E0"): train the selected pairs,
-#             play them on the original (/tmp/ref/python), results under OUT/ablation (CELL_S, 560)
+#             play them on the original, results under OUT/ablation (CELL_S, 560)
 #   compile   experiments.compile_split: the evaluation rollout's share of the compile (COMPILE_S, 200)
 #   curve     one E0 FetchPush run of CURVE_EPOCHS epochs, 5 seeds: its curves,
 #             metrics and summary                               (CURVE_S, 300)
-# Packages the GPU image lacks travel in .gpu/ (make gpu-bundle): site.tgz (mujoco, mujoco-mjx,
-# brax, ... for Python 3.12), ref.tgz (mujoco 3.11 + gymnasium-robotics 1.4.2, the original, run
-# as /tmp/ref/python) and warp/ (warp-lang 1.18.0 in three parts of 28 MB: a command's files are
-# at most 64 MiB). The device machine keeps /tmp while it stays warm (30 s after a call), so:
-#   call 1: carry .gpu/site.tgz .gpu/ref.tgz .gpu/warp/p00 (+ NPARTS SHA256 warp-install.sh)
-#           and run the parts that need no warp (MJX-JAX: ENVS_IMPLS=jax)
-#   call 2: carry .gpu/warp/p01 (+ the three files); any part, or none
-#   call 3: carry .gpu/warp/p02 (+ the three files): warp-lang installs, every part runs
-# A part that needs MJX-Warp before all parts have arrived stops with a message.
-# PACK_TO=DIR (the device's $OUT): OUT_DIR.tgz is also copied there every 15 s
-# and at the end, so a call cut short by a time limit still returns what it measured.
+# Packages a host without internet access lacks come from .gpu/ (make gpu-bundle), unpacked on first use:
+# site.tgz (mujoco, mujoco-mjx, brax, ... for Python 3.12) into GPU_SITE (default /tmp/site), ref.tgz
+# (mujoco 3.11 + gymnasium-robotics 1.4.2, the original) into GPU_REF (default /tmp/ref, run as
+# GPU_REF/python), and warp-lang 1.18.0 from the parts under .gpu/warp/ (warp-install.sh). Without
+# .gpu/, the packages must be importable already (pip install -e '.[warp]'). A part that needs
+# MJX-Warp stops with a message while warp-lang is not installed.
+# PACK_TO=DIR: OUT_DIR.tgz is also copied into DIR every 15 s and at the end, so a job that a time
+# limit ends early still leaves what it measured there.
 set -u
 out=$1; shift
 mkdir -p "$out"
@@ -51,24 +46,28 @@ if [ -n "${PACK_TO:-}" ]; then
   packer=$!
 fi
 export PYTHONUNBUFFERED=1
-if [ -f .gpu/site.tgz ] && [ ! -d /tmp/site/mujoco ]; then
-  mkdir -p /tmp/site && tar xzf .gpu/site.tgz -C /tmp/site || exit 1
+site=${GPU_SITE:-/tmp/site}
+ref=${GPU_REF:-/tmp/ref}
+if [ -f .gpu/site.tgz ] && [ ! -d "$site/mujoco" ]; then
+  mkdir -p "$site" && tar xzf .gpu/site.tgz -C "$site" || exit 1
 fi
-export PYTHONPATH=/tmp/site:$PWD
+export PYTHONPATH=$site:$PWD
 warp_ready=0
 if [ -d .gpu/warp ]; then
-  bash .gpu/warp/warp-install.sh .gpu/warp /tmp/site && warp_ready=1
+  bash .gpu/warp/warp-install.sh .gpu/warp "$site" && warp_ready=1
+elif python3 -c "import warp" 2>/dev/null; then
+  warp_ready=1
 fi
-if [ -f .gpu/ref.tgz ] && [ ! -x /tmp/ref/python ]; then
-  mkdir -p /tmp/ref/py && tar xzf .gpu/ref.tgz -C /tmp/ref/py || exit 1
-  printf '#!/bin/sh\nPYTHONPATH=/tmp/ref/py:/tmp/site exec python3 "$@"\n' >/tmp/ref/python && chmod +x /tmp/ref/python
+if [ -f .gpu/ref.tgz ] && [ ! -x "$ref/python" ]; then
+  mkdir -p "$ref/py" && tar xzf .gpu/ref.tgz -C "$ref/py" || exit 1
+  printf '#!/bin/sh\nPYTHONPATH=%s/py:%s exec python3 "$@"\n' "$ref" "$site" >"$ref/python" && chmod +x "$ref/python"
 fi
 original=()
-if [ -n "${ENVS_ORIGINAL:-}" ] && [ -x /tmp/ref/python ]; then
-  original=(--original-python /tmp/ref/python --original-seconds 3 --original-tasks FetchReach FetchPush FetchSlide FetchPickAndPlace)
+if [ -n "${ENVS_ORIGINAL:-}" ] && [ -x "$ref/python" ]; then
+  original=(--original-python "$ref/python" --original-seconds 3 --original-tasks FetchReach FetchPush FetchSlide FetchPickAndPlace)
 fi
 needs_warp() {
-  [ "$warp_ready" = 1 ] || { echo "part $1 needs MJX-Warp: warp-lang is not installed yet (send the remaining .gpu/warp parts)"; return 1; }
+  [ "$warp_ready" = 1 ] || { echo "part $1 needs MJX-Warp: warp-lang is not installed (copy every .gpu/warp part, or pip install warp-lang)"; return 1; }
 }
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 quiet() { grep -v "import warp\|mujoco_warp"; }
@@ -95,7 +94,7 @@ for part in "$@"; do
       --envs "${PROFILE_ENVS:-256}" --profile-seeds "${PROFILE_SEEDS:-5}" --exps "${PROFILE_EXPS:-E0,E1,E2,E3}" \
       --sps-cycles "${PROFILE_CYCLES:-2}" --repeats 2 \
       --profile-tasks "${PROFILE_TASKS:-FetchPickAndPlace,FetchSlide}" ;;
-    cell) timeout "${CELL_S:-560}" python3 -m experiments.ablation ${CELL_ARGS:-} --original-python /tmp/ref/python \
+    cell) timeout "${CELL_S:-560}" python3 -m experiments.ablation ${CELL_ARGS:-} --original-python "$ref/python" \
       --runs-dir /tmp/ablation-runs --results-dir "$out/ablation" ;;
     compile) timeout "${COMPILE_S:-200}" python3 -m experiments.compile_split --out "$out" ;;
     curve) timeout "${CURVE_S:-300}" python3 -m phes_jax.run --exp E0 --env FetchPush --epochs "${CURVE_EPOCHS:-10}" \
