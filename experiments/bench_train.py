@@ -26,12 +26,12 @@ Variants that share a config (E0 at the first env count with one seed: in
 ``sps``, ``seeds`` and ``to90`` on the ``sps`` task) are compiled once and
 restarted from a fresh state; the compile time reported is that one compile.
 
-Targets on one H100 (issue 5): FetchPush E0 to 90% in <= 2 minutes; 5 seeds
+Targets on one GPU (``TARGETS``): FetchPush E0 to 90% in <= 2 minutes; 5 seeds
 in <= 2x the time of one; E3 SPS >= 0.5x E0 SPS.
 
 The JSON (``OUT/bench_train.json``; ``--tag`` adds a suffix) is rewritten
 after every measurement, so a run cut short keeps what it measured;
-``--parts`` splits a run over several calls. ``--compile-cache DIR`` turns on
+``--parts`` splits a run over several processes. ``--compile-cache DIR`` turns on
 the persistent compilation cache that ``phes_jax.run`` uses (off by default:
 the compile times are then those of a first run); a second process with the
 same config and cache measures the compile of a rerun or a resume.

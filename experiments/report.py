@@ -67,10 +67,10 @@ class Published:
     success: float
 
 
-# TianhongDai/hindsight-experience-replay (the PyTorch port of OpenAI baselines HER
-# run in issue 6's comparison): README, figures/results.png, median of 5 seeds, trained with
-# `mpirun -np 8` (FetchPush, FetchSlide) and `mpirun -np 16` (FetchPickAndPlace), per worker
-# 2 rollouts, batch 256, 50 cycles x 40 updates per epoch; values read off the figure.
+# TianhongDai/hindsight-experience-replay (a PyTorch port of OpenAI baselines HER): README,
+# figures/results.png, median of 5 seeds, trained with `mpirun -np 8` (FetchPush, FetchSlide) and
+# `mpirun -np 16` (FetchPickAndPlace), per worker 2 rollouts, batch 256, 50 cycles x 40 updates per
+# epoch; values read off the figure.
 PUBLISHED = {
     "FetchPush": Published(workers=8, epoch=20, success=0.98),
     "FetchPickAndPlace": Published(workers=16, epoch=35, success=0.90),

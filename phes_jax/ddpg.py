@@ -10,8 +10,8 @@ to ``[-clip_obs, clip_obs]`` and normalised by the running statistics:
   the sampler (ones for uniform replay);
 * actor loss ``-mean(Q(s, pi(s, g), g)) + action_l2 * mean(pi(s, g)^2)``
   (baselines divides ``pi`` by ``max_u``; actions here are in ``[-1, 1]``);
-* both gradients are taken at the current parameters (as baselines computes
-  them in one session run) and applied with Adam;
+* both gradients are taken at the current parameters (baselines computes
+  both in one TensorFlow step) and applied with Adam;
 * ``update_target``: polyak averaging ``target <- polyak * target + (1 - polyak) * online``,
   once per cycle.
 

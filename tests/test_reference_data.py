@@ -4,7 +4,7 @@ The fixture (``tests/data/fetch_reference.{npz,json}``) is written by
 ``experiments/reference/generate.py`` from gymnasium-robotics 1.4.2. These
 tests need numpy only: they check that every documented array is present with
 its shape, and that the recorded data shows the facts the MJX envs are built
-on (DESIGN.md section 3): initial grip positions, reset distributions, the
+on (docs/DESIGN.md, section 3): initial grip positions, reset distributions, the
 observation layout, the mocap/actuator control law and the contact scripts.
 """
 
