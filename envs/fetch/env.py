@@ -84,13 +84,12 @@ class FetchConfig:
     ``"auto"`` takes the cylinder where the physics can collide it. The solver runs 10 Newton and 10
     line-search iterations, not the original's 100 / 50: in float32 the original's
     tolerance (1e-8) is never met, so MJX would run all of them every substep,
-    while 10 / 10 give the same fidelity numbers as 100 / 50 (FetchPush and
-    FetchPickAndPlace, ``experiments/results/fidelity_iterations_cpu.json``) at
-    3.5x the speed. ``base`` is how the robot's base stands: ``"floor"`` (the
+    while 10 / 10 give the fidelity of 100 / 50 on the recorded runs (docs/FIDELITY.md,
+    "Solver iterations"). ``base`` is how the robot's base stands: ``"floor"`` (the
     original: on its three damped slides, held up by a floor contact) or
-    ``"fixed"`` (welded to the world: 3 dofs and 4 always-active contacts fewer;
-    the free-space grip paths, stepped by MuJoCo C, then end 1.1-1.2 mm from the
-    original's instead of 0.05-0.06 mm, ``experiments/results/model_ablation_cpu.json``).
+    ``"fixed"`` (welded to the world: 3 dofs and 4 always-active contacts fewer,
+    and free-space grip paths further from the original's; docs/FIDELITY.md,
+    "What the paths depend on").
     ``iterations``, ``ls_iterations``, ``cone``, ``floor_contact`` (the object's),
     ``base``, ``puck_sides`` and ``matmul_precision`` trade fidelity for speed.
     ``goal_box`` (``(x_min, x_max, y_min, y_max)`` in metres from the centre of the

@@ -1,0 +1,260 @@
+"""The README and docs/: generated tables up to date, commands that run as written, nothing outside the repository.
+
+No physics is compiled here: the generated tables are rebuilt from the
+committed result files (``experiments.docs``), and each README command is run
+with ``--help``, ``--dry-run`` or ``make -n``.
+"""
+
+import json
+import re
+import runpy
+import shlex
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from experiments import ablation, docs, report
+from phes_jax import report as run_report
+from test_ablation import fabricate
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+README_LIMIT = 8000
+FIX = "run make docs"
+
+
+# ---------------------------------------------------------------- generated tables
+
+
+def test_generated_docs_equal_what_the_committed_results_give():
+    built = docs.build(ROOT)
+    assert ROOT / "README.md" in built and ROOT / "docs" / "BENCHMARKS.md" in built
+    stale = [str(doc.relative_to(ROOT)) for doc, (old, new) in built.items() if old != new]
+    assert not stale, f"{stale}: the generated tables differ from experiments/results/; {FIX}"
+
+
+def test_every_block_is_used_by_some_doc():
+    used = {name for doc in docs.docs(ROOT) for name in docs.block_names(doc.read_text())}
+    assert used == set(docs.BLOCKS), f"blocks no doc shows: {sorted(set(docs.BLOCKS) - used)}"
+
+
+def test_ablation_report_equals_what_the_committed_results_give(tmp_path):
+    results = tmp_path / "ablation"
+    shutil.copytree(ablation.RESULTS, results)
+    report.build(results, ablation.load_grid())
+    committed = (ablation.RESULTS / report.REPORT).read_text()
+    assert (results / report.REPORT).read_text() == committed, f"experiments/results/ablation/REPORT.md: {FIX}"
+
+
+def block(name: str, root: Path, doc: str = "docs/X.md") -> str:
+    """Block ``name`` built from ``root/experiments/results``, as it would stand in ``doc``."""
+    return docs.BLOCKS[name](docs.Context(root, root / docs.RESULTS, root / doc))
+
+
+def bench_envs(device: str, physics: str, sps: float, **extra) -> dict:
+    """A ``bench_envs`` record in the layout the script writes now."""
+    timing = {"batch": 4096, "compile_s": 3.0, "median_s": 1.0, "steps_per_s": sps, "diverged_in_last_step": 0.0}
+    impl = physics.removeprefix("mjx-")
+    return {"device": device, "impls": {impl: {"physics": physics, "tasks": {"FetchPush": [timing]}}}, **extra}
+
+
+@pytest.fixture
+def results_root(tmp_path):
+    """A repository root whose results folder the test fills."""
+    (tmp_path / docs.RESULTS).mkdir(parents=True)
+    return tmp_path
+
+
+def write(root: Path, name: str, data: dict) -> None:
+    (root / docs.RESULTS / name).write_text(json.dumps(data))
+
+
+def table_rows(text: str) -> list[list[str]]:
+    """The body rows of the first Markdown table of ``text``, as cells."""
+    lines = [line for line in text.splitlines() if line.startswith("|")][2:]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+
+
+def test_a_new_card_adds_rows_labelled_with_its_device_and_earlier_models_are_marked(results_root):
+    write(results_root, "bench_envs_h100.json", bench_envs("NVIDIA H100", "mjx-jax", 100.0, earlier_model="base welded"))
+    write(results_root, "bench_envs_h200.json", bench_envs("NVIDIA H200", "mjx-warp", 300.0))
+    write(results_root, "bench_envs_small.json", bench_envs("cpu", "mjx-warp", 1.0, small=True))
+    text = block("env-speed", results_root)
+    rows = table_rows(text)
+    assert [(r[0], r[1], r[4], r[-2]) for r in rows] == [
+        ("NVIDIA H100", "mjx-jax", "100", "earlier"),
+        ("NVIDIA H200", "mjx-warp", "300", "current"),
+    ]
+    assert rows[1][-1] == "[`bench_envs_h200.json`](../experiments/results/bench_envs_h200.json)"
+    assert "*earlier* (`bench_envs_h100.json`): base welded." in text
+
+
+def test_the_readme_headline_prefers_the_current_model(results_root):
+    write(results_root, "bench_envs_h100.json", bench_envs("NVIDIA H100", "mjx-jax", 100.0, earlier_model="old"))
+    assert [r[1] for r in table_rows(block("headline", results_root, "README.md"))] == ["100 at 4,096 envs"]
+    write(results_root, "bench_envs_h100_warp.json", bench_envs("NVIDIA H100", "mjx-warp", 300.0))
+    text = block("headline", results_root, "README.md")
+    assert [(r[1], r[3]) for r in table_rows(text)] == [("300 at 4,096 envs", "mjx-warp")]
+    assert "*earlier*" not in text and "model" not in text.splitlines()[0]
+
+
+def test_a_block_without_results_says_how_to_make_them(results_root):
+    assert block("env-speed", results_root) == docs.none_yet("bench_envs_*.json", "python -m experiments.bench_envs")
+
+
+def test_the_study_results_in_the_readme(results_root):
+    shutil.copy(ROOT / "experiments" / "ablation.json", results_root / "experiments")
+    assert "has not been run yet" in block("ablation", results_root, "README.md")
+    grid = ablation.load_grid()
+    fabricate(results_root / docs.RESULTS / "ablation", grid, "FetchPush", "E0", [[0.5] * 5, [0.8] * 5])
+    (results_root / docs.RESULTS / "ablation" / "curves_FetchPush.png").write_bytes(b"")
+    text = block("ablation", results_root, "README.md")
+    rows = {r[0]: r[1:] for r in table_rows(text)}
+    assert rows["FetchPush"] == ["0.800 [0.800, 0.800]", "not run", "not run", "not run"]
+    assert rows["FetchSlide"] == ["not run"] * 4
+    assert "![curves_FetchPush](experiments/results/ablation/curves_FetchPush.png)" in text
+
+
+def test_check_names_a_stale_doc_and_a_rebuild_fixes_it(results_root, capsys):
+    write(results_root, "bench_envs_h200.json", bench_envs("NVIDIA H200", "mjx-warp", 300.0))
+    (results_root / "docs").mkdir()
+    empty = f"{docs.BEGIN.format(name='env-speed')}\n{docs.END.format(name='env-speed')}"
+    (results_root / "README.md").write_text(f"# x\n\n{empty}\n")
+    assert docs.main(["--root", str(results_root), "--check"]) == 1
+    assert f"README.md is out of date: {FIX}" in capsys.readouterr().err
+    assert docs.main(["--root", str(results_root)]) == 0
+    assert "NVIDIA H200" in (results_root / "README.md").read_text()
+    assert docs.main(["--root", str(results_root), "--check"]) == 0
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (f"{docs.BEGIN.format(name='nonesuch')}\n{docs.END.format(name='nonesuch')}\n", "no builder"),
+        (f"{docs.BEGIN.format(name='env-speed')}\n", "do not pair up"),
+        (f"{docs.BEGIN.format(name='env-speed')}\n{docs.END.format(name='agent')}\n", "do not pair up"),
+    ],
+)
+def test_bad_markers_are_errors(results_root, text, message):
+    with pytest.raises(docs.DocsError, match=message):
+        docs.render(text, docs.Context(results_root, results_root / docs.RESULTS, results_root / "README.md"))
+
+
+def test_markdown_table():
+    assert run_report.markdown_table(["a", "b"], [[1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |"
+
+
+# ---------------------------------------------------------------- the README
+
+
+def bash_commands(text: str) -> list[list[str]]:
+    """Every command of the fenced ``bash`` blocks of ``text``, split as a shell would (comments dropped)."""
+    commands = []
+    for body in re.findall(r"```bash\n(.*?)```", text, re.DOTALL):
+        for line in body.replace("\\\n", " ").splitlines():
+            argv = shlex.split(line, comments=True)
+            if argv:
+                commands.append(argv)
+    return commands
+
+
+def test_readme_is_short_and_opens_with_the_two_commands():
+    text = README.read_text()
+    assert len(text) <= README_LIMIT, f"README.md is {len(text)} characters, over {README_LIMIT}"
+    before, _, rest = text.partition("```bash\n")
+    title, *paragraphs = [p for p in before.strip().split("\n\n") if p.strip()]
+    assert title.startswith("# ") and len(paragraphs) == 1, "README.md: a title and one paragraph, then the commands"
+    assert bash_commands("```bash\n" + rest.split("```", 1)[0] + "```") == [["make", "run"], ["make", "test"]]
+
+
+def run_module(module: str, args: list[str], monkeypatch) -> int:
+    """``python -m module args`` in this process; its exit status."""
+    monkeypatch.setattr(sys, "argv", [module, *args])
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    except SystemExit as e:
+        return 0 if e.code is None else e.code
+    return 0
+
+
+@pytest.mark.filterwarnings("ignore:.*found in sys.modules:RuntimeWarning")  # runpy re-running an imported module
+@pytest.mark.parametrize("argv", bash_commands(README.read_text()), ids=" ".join)
+def test_readme_command_runs_as_written(argv, monkeypatch, tmp_path, capsys):
+    if argv[0] == "make":
+        done = subprocess.run(["make", "-n", *argv[1:]], cwd=ROOT, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+    elif argv[:3] == ["pip", "install", "-e"]:
+        target, extras = re.fullmatch(r"(.*?)(?:\[(.*)\])?", argv[3]).groups()
+        assert (ROOT / target / "pyproject.toml").is_file()
+        declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+        assert set((extras or "").split(",")) - {""} <= set(declared), f"{argv[3]}: extras not in pyproject.toml"
+    elif argv[:2] == ["python", "-m"]:
+        monkeypatch.chdir(tmp_path)  # a dry run checks that --out can be written, here
+        assert run_module(argv[2], ["--help"], monkeypatch) == 0
+        if "--dry-run" in capsys.readouterr().out:
+            assert run_module(argv[2], [*argv[3:], "--dry-run"], monkeypatch) == 0, capsys.readouterr().err
+    else:
+        pytest.fail(f"README.md command {shlex.join(argv)!r}: tests/test_docs.py has no check for it")
+
+
+def test_every_relative_link_of_the_docs_exists():
+    broken = []
+    for doc in docs.docs(ROOT):
+        for target in re.findall(r"\]\(([^)\s]+)\)", doc.read_text()):
+            path = target.split("#")[0]
+            if path and not re.match(r"[a-z]+://", path) and not (doc.parent / path).exists():
+                broken.append(f"{doc.relative_to(ROOT)}: {target}")
+    assert not broken, broken
+
+
+# ---------------------------------------------------------------- the repository speaks of the project only
+
+
+def repository_texts():
+    """``(path, text)`` of every text file git tracks or would track, this file left out."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert listed.returncode == 0, listed.stderr
+    for name in listed.stdout.splitlines():
+        path = ROOT / name
+        if path.is_file() and path != Path(__file__).resolve():
+            try:
+                yield name, path.read_text()
+            except UnicodeDecodeError:
+                continue
+
+
+# development-process words; pytest's "per session" / "test session" (fixture scope) is allowed
+PROCESS = re.compile(
+    r"\bissues? #?\d+|\bsessions?\b|\bdevice (?:calls?|commands?|starts?|tools?|machines?)\b|\bcalls? [1-9]\b"
+    r"|\bcarry (?:\.gpu|limit|as shown)",
+    re.IGNORECASE,
+)
+PYTEST_SESSION = re.compile(r"\b(?:per|test) session\b|scope=\"session\"", re.IGNORECASE)
+OUTSIDE = re.compile(r"(?<![\w.-])(?:\.\./)*shared/")
+
+
+def test_no_development_process_words():
+    found = [
+        f"{name}:{i}: {line.strip()[:100]}"
+        for name, text in repository_texts()
+        for i, line in enumerate(text.splitlines(), 1)
+        if PROCESS.search(PYTEST_SESSION.sub("", line))
+    ]
+    assert not found, found
+
+
+def test_nothing_points_outside_the_repository():
+    assert (ROOT / "docs" / "DESIGN.md").is_file()
+    found = [
+        f"{name}:{i}"
+        for name, text in repository_texts()
+        for i, line in enumerate(text.splitlines(), 1)
+        if OUTSIDE.search(line) or (not name.startswith("docs/") and re.search(r"(?<!docs/)\bDESIGN\.md", line))
+    ]
+    assert not found, found
