@@ -147,10 +147,10 @@ def tabled(
         return empty
     earlier = any(r.model == "earlier" for r, _ in rows)
     header = [*header, *(["model"] if earlier else []), *(["file"] if files else [])]
-    body = [
-        [*cells, *([r.model] if earlier else []), *([f"[`{r.file}`]({ctx.link(ctx.results / r.file)})"] if files else [])]
-        for r, cells in rows
-    ]
+    body = []
+    for r, cells in rows:
+        link = f"[`{r.file}`]({ctx.link(ctx.results / r.file)})"
+        body.append([*cells, *([r.model] if earlier else []), *([link] if files else [])])
     notes: dict[str, list[str]] = {}
     for r, _ in rows:
         if EARLIER in r.data and r.file not in notes.setdefault(r.data[EARLIER], []):
@@ -260,6 +260,11 @@ def original_speed(ctx: Context) -> str:
 # ---------------------------------------------------------------- training (bench_train)
 
 
+def no_train_rows(part: str, command: str) -> str:
+    """The sentence of a ``bench_train`` block whose part no file has measured yet."""
+    return f"No `experiments/results/bench_train_*.json` holds `{part}` rows yet; `{command}` measures them."
+
+
 def train_rows(ctx: Context, part: str) -> list[tuple[Record, dict[str, Any]]]:
     """The rows of ``part`` (``sps``, ``seeds``, ``to90``, ``profile``) of every ``bench_train`` record."""
     return [(r, row) for r in ctx.records("bench_train*.json") for row in r.data.get(part, [])]
@@ -275,7 +280,7 @@ def train_sps(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["device", "physics", "exp", "task", "envs", "cycles x updates x batch", "env steps/s", "epoch s",
               "compile s"]  # fmt: skip
-    return tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts sps"))
+    return tabled(ctx, header, rows, no_train_rows("sps", "python -m experiments.bench_train --parts sps"))
 
 
 def train_seeds(ctx: Context) -> str:
@@ -286,7 +291,7 @@ def train_seeds(ctx: Context) -> str:
         for r, s in train_rows(ctx, "seeds")
     ]  # fmt: skip
     header = ["device", "physics", "task", "envs", "seeds", "epoch s", "x one seed", "env steps/s, all seeds"]
-    return tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts seeds"))
+    return tabled(ctx, header, rows, no_train_rows("seeds", "python -m experiments.bench_train --parts seeds"))
 
 
 def train_to90(ctx: Context) -> str:
@@ -305,7 +310,7 @@ def train_to90(ctx: Context) -> str:
         ]))  # fmt: skip
     header = ["device", "physics", "task", "envs", "updates/cycle", "90% reached", "last eval success",
               "training s", "compile s", "total s"]  # fmt: skip
-    table = tabled(ctx, header, rows, none_yet("bench_train_*.json", "python -m experiments.bench_train --parts to90"))
+    table = tabled(ctx, header, rows, no_train_rows("to90", "python -m experiments.bench_train --parts to90"))
     figures = [f"![{p.name}]({ctx.link(p)})" for p in sorted(ctx.results.glob("to90_*.png"))] if rows else []
     return with_notes(table, figures)
 
@@ -320,7 +325,7 @@ def train_profile(ctx: Context) -> str:
         for r, p in found
     ]  # fmt: skip
     header = ["device", "physics", "exp", "task", "envs x seeds", "epoch s", *stages, "compile s"]
-    return tabled(ctx, header, rows, none_yet("bench_train_profile_*.json", "experiments/gpu_benchmarks.sh OUT profile"))
+    return tabled(ctx, header, rows, no_train_rows("profile", "bash experiments/gpu_benchmarks.sh OUT profile"))
 
 
 # ---------------------------------------------------------------- replay, agent, compile, scaling
@@ -514,7 +519,8 @@ def policy_transfer(ctx: Context) -> str:
     ]  # fmt: skip
     header = ["task", "epoch", "runs", "episodes per run", "physics", "success on MJX", "original", "success there"]
     trained = [f"`{r.file}`: trained by {r.data['trained_by']}." for r in used if "trained_by" in r.data]
-    return with_notes(tabled(ctx, header, rows, none_yet("transfer_*.json", "python -m phes_jax.evaluate RUN")), trained)
+    table = tabled(ctx, header, rows, none_yet("transfer_*.json", "python -m phes_jax.evaluate RUN"))
+    return with_notes(table, trained)
 
 
 # ---------------------------------------------------------------- README
@@ -533,8 +539,8 @@ def headline(ctx: Context) -> str:
             if key not in best or t["steps_per_s"] > best[key][0]:
                 best[key] = (t["steps_per_s"], t["batch"], r)
     for (device, physics, _), (sps, batch, r) in best.items():
-        rows.append((r, ["FetchPush env steps/s, the best of the env counts timed", f"{num(sps)} at {num(batch)} envs", device,
-                         physics]))  # fmt: skip
+        what = "FetchPush env steps/s, the best of the env counts timed"
+        rows.append((r, [what, f"{num(sps)} at {num(batch)} envs", device, physics]))
     fastest: dict[tuple, tuple[dict[str, Any], Record]] = {}
     for r, t in train_rows(ctx, "to90"):
         key = (r.device, r.physics(t), r.model)
@@ -546,10 +552,10 @@ def headline(ctx: Context) -> str:
         figure = f"{num(t['wall_s_without_compile'])} s of training + {num(t['compile_s'])} s compile"
         rows.append((r, ["E0 learns FetchPush to 90% eval success, one seed", f"{figure} ({t['num_envs']} envs)",
                          device, physics]))  # fmt: skip
-    branching = cfg.load_preset("E1")["replay"]["tree_branching"]
+    wanted = (1_000_000, 4096, cfg.load_preset("E1")["replay"]["tree_branching"], "sample+update")
     for r in ctx.records("bench_replay*.json"):
         for t in r.data["targets"]:
-            if (t["capacity"], t["batch"], t["branching"], t["variant"]) == (1_000_000, 4096, branching, "sample+update"):
+            if (t["capacity"], t["batch"], t["branching"], t["variant"]) == wanted:
                 figure = f"{num(t['us'], 1)} us, {pct(t['fraction_of_ddpg'])} of a DDPG update"
                 what = "PHES sample + priority update per gradient step (1e6 transitions, batch 4096)"
                 rows.append((r, [what, figure, r.device, "-"]))
@@ -645,7 +651,8 @@ def render(text: str, ctx: Context) -> str:
     Raises:
       DocsError: a block with no builder, or a begin marker without its end (or the reverse).
     """
-    begins, ends = re.findall(r"<!-- begin generated: ([\w-]+)", text), re.findall(r"<!-- end generated: ([\w-]+)", text)
+    begins = re.findall(r"<!-- begin generated: ([\w-]+)", text)
+    ends = re.findall(r"<!-- end generated: ([\w-]+)", text)
     if begins != ends or len(begins) != len(block_names(text)):
         raise DocsError(f"{ctx.doc}: generated-block markers do not pair up (begin: {begins}, end: {ends})")
     unknown = sorted(set(begins) - set(BLOCKS))

@@ -80,7 +80,8 @@ def table_rows(text: str) -> list[list[str]]:
 
 
 def test_a_new_card_adds_rows_labelled_with_its_device_and_earlier_models_are_marked(results_root):
-    write(results_root, "bench_envs_h100.json", bench_envs("NVIDIA H100", "mjx-jax", 100.0, earlier_model="base welded"))
+    earlier = bench_envs("NVIDIA H100", "mjx-jax", 100.0, earlier_model="base welded")
+    write(results_root, "bench_envs_h100.json", earlier)
     write(results_root, "bench_envs_h200.json", bench_envs("NVIDIA H200", "mjx-warp", 300.0))
     write(results_root, "bench_envs_small.json", bench_envs("cpu", "mjx-warp", 1.0, small=True))
     text = block("env-speed", results_root)
