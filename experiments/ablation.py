@@ -62,7 +62,7 @@ CONTROL = "control"
 RESULT_FILES = (runlog.JSONL, runlog.CSV, run.CONFIG_FILE, run.SUMMARY_FILE)  # summary last: it marks a pair done
 ATTENTION_FILE = "attention.json"
 TRANSFER_FILE = evaluate.RESULT_FILE
-# OpenAI baselines HER, per MPI worker (DESIGN 6; experiments/presets/baselines.json is 19 workers)
+# OpenAI baselines HER, per MPI worker (docs/DESIGN.md, section 6; experiments/presets/baselines.json is 19 workers)
 ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
 TEST_EPISODES_PER_WORKER = 20

@@ -128,9 +128,9 @@ def span(values: Sequence[float], digits: int) -> str:
     return low if low == high else f"{low}-{high}"
 
 
-def settings(overrides: dict[str, Any], leave_out: Sequence[str] = ("impl",)) -> str:
-    """Physics overrides as ``key=value`` text, ``default`` when there are none."""
-    text = ", ".join(f"{k}={v}" for k, v in overrides.items() if k not in leave_out)
+def settings(overrides: dict[str, Any]) -> str:
+    """Physics overrides but the implementation (its own column) as ``key=value`` text; ``default`` if none."""
+    text = ", ".join(f"{k}={v}" for k, v in overrides.items() if k != "impl")
     return text or "default"
 
 
