@@ -489,6 +489,24 @@ def iterations(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("fidelity_iterations_*.jsonl", command))
 
 
+def stability(ctx: Context) -> str:
+    """Random-action episodes at scale: resets by the divergence guard, dropped contacts, the object and fingers."""
+    rows = []
+    for r in ctx.records("stability*.json"):
+        for task, e in r.data["tasks"].items():
+            z = e.get("object_z_min_over_table")
+            rows.append((r, [
+                r.device, e["physics"], task, num(e["episodes"]), num(e["batch"]), num(e["diverged"]),
+                num(e["nonfinite"]), num(e["overflow"]), "-" if z is None else num(z, 4),
+                f"{num(e['finger_min'] * 1e3, 1)} to {num(e['finger_max'] * 1e3, 1)}",
+                "yes" if e["through_table"] else "no",
+            ]))  # fmt: skip
+    header = ["device", "physics", "task", "episodes", "envs per batch", "steps reset by the guard",
+              "non-finite steps", "steps with dropped contacts", "lowest object z over the table m", "fingers mm",
+              "object through the table"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("stability_*.json", "python -m experiments.stability"))
+
+
 def scripted_transfer(ctx: Context) -> str:
     """Hand-written controllers on MJX and on the original, with the interval of the difference."""
     rows = []
@@ -627,6 +645,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "contact": contact_runs,
     "model-ablation": model_ablation,
     "iterations": iterations,
+    "stability": stability,
     "scripted-transfer": scripted_transfer,
     "policy-transfer": policy_transfer,
 }

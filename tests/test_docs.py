@@ -50,6 +50,21 @@ def test_ablation_report_equals_what_the_committed_results_give(tmp_path):
     assert (results / report.REPORT).read_text() == committed, f"experiments/results/ablation/REPORT.md: {FIX}"
 
 
+def test_every_results_file_feeds_a_table(monkeypatch):
+    read = set()
+    records = docs.Context.records
+
+    def recording(self, pattern):
+        found = records(self, pattern)
+        read.update(r.file for r in found)
+        return found
+
+    monkeypatch.setattr(docs.Context, "records", recording)
+    docs.build(ROOT)
+    files = {p.name for p in (ROOT / docs.RESULTS).iterdir() if p.suffix in (".json", ".jsonl")}
+    assert files <= read, f"no generated table reads {sorted(files - read)}: give experiments/docs.py a block for it"
+
+
 def block(name: str, root: Path, doc: str = "docs/X.md") -> str:
     """Block ``name`` built from ``root/experiments/results``, as it would stand in ``doc``."""
     return docs.BLOCKS[name](docs.Context(root, root / docs.RESULTS, root / doc))
@@ -101,6 +116,39 @@ def test_the_readme_headline_prefers_the_current_model(results_root):
     text = block("headline", results_root, "README.md")
     assert [(r[1], r[3]) for r in table_rows(text)] == [("300 at 4,096 envs", "mjx-warp")]
     assert "*earlier*" not in text and "model" not in text.splitlines()[0]
+
+
+STABILITY = {"device": "NVIDIA H200", "tasks": {"FetchPush": {
+    "physics": "mjx-warp", "batch": 65536, "episodes": 262144, "env_steps": 13107200, "diverged": 3.0, "overflow": 0.0,
+    "nonfinite": 0.0, "finger_min": -0.001, "finger_max": 0.0, "object_z_min_over_table": 0.4196, "object_z_min": 0.4,
+    "seconds": 10.0, "through_table": False}}}  # fmt: skip
+SCALING = {"device_kind": "NVIDIA H100", "num_devices": 2, "runs": [{
+    "exp": "E0", "env": "FetchPush", "devices": 2, "mesh": {"runs": 2, "envs": 1}, "sps": 2000.0, "speedup": 1.9,
+    "efficiency": 0.95, "compile_s": 30.0}], "envs": []}  # fmt: skip
+TRAIN = {"device_kind": "NVIDIA H100", "sps": [], "to90": [], "seeds": [{
+    "exp": "E0", "env": "FetchPush", "physics": "mjx-warp", "num_envs": 256, "seeds": 5, "compile_s": 60.0,
+    "epoch_s_median": 12.0, "time_ratio_vs_1_seed": 1.5, "sps_all_seeds": 53333.3}], "profile": [{
+    "exp": "E1", "env": "FetchPush", "physics": "mjx-warp", "num_envs": 256, "seeds": 5, "epoch_s_median": 10.0,
+    "compile_s": 50.0, "epoch_share": {"env rollout": 0.5, "evaluation": 0.25, "rest": 0.25}}]}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name, file, data, cells",
+    [
+        ("stability", "stability_h200.json", STABILITY,
+         ["NVIDIA H200", "mjx-warp", "FetchPush", "262,144", "65,536", "3", "0", "0", "0.4196", "-1.0 to 0.0", "no"]),
+        ("scaling", "bench_scaling_h100_x2.json", SCALING,
+         ["2 x NVIDIA H100", "runs", "E0", "FetchPush", "2", "2 x 1", "2,000", "1.90", "0.95", "30.0"]),
+        ("train-seeds", "bench_train_h100.json", TRAIN,
+         ["NVIDIA H100", "mjx-warp", "FetchPush", "256", "5", "12.00", "1.50", "53,333"]),
+        ("train-profile", "bench_train_h100.json", TRAIN,
+         ["NVIDIA H100", "mjx-warp", "E1", "FetchPush", "256 x 5", "10.00", "50%", "25%", "25%", "50.0"]),
+    ],
+)  # fmt: skip
+def test_a_record_in_its_scripts_layout_gives_its_row(results_root, name, file, data, cells):
+    write(results_root, file, data)
+    (row,) = table_rows(block(name, results_root))
+    assert row[:-1] == cells and row[-1].startswith(f"[`{file}`]")
 
 
 def test_a_block_without_results_says_how_to_make_them(results_root):
