@@ -23,9 +23,9 @@ test-fidelity: install
 test-quick: install reference-venv
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
-# FetchReach on MJX-Warp: on a 2-core CPU the epoch of the CPU default compiles in ~13 s and runs in ~60 s
-# (2 cycles of 20 envs: Warp's CPU kernels cost per call, hardly per env; on MJX-JAX: minutes per epoch), so
-# its 6 epochs take ~6.5 minutes; on a GPU, the full preset.
+# FetchReach on MJX-Warp: on a CPU the small CPU default (experiments/presets/cpu.json: few rollout calls of
+# many envs, since Warp's CPU kernels cost per call, hardly per env; MJX-JAX compiles far slower there);
+# on a GPU, the full preset.
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
@@ -73,7 +73,7 @@ docs: install
 # chex, orbax, numpy, scipy and matplotlib lacks, packed into .gpu/: site.tgz (this project's physics
 # packages), ref.tgz (the original gymnasium-robotics envs, for bench_envs and evaluate) and warp/
 # (warp-lang 1.18.0, MJX-Warp's runtime: its wheel less the CPU JIT, warp.so xz-compressed, in
-# WARP_PARTS files; experiments/gpu/warp-parts.sh, about 8 minutes once, then cached).
+# WARP_PARTS files; experiments/gpu/warp-parts.sh: minutes the first time, then cached).
 # experiments/gpu_benchmarks.sh unpacks and installs them. The MuJoCo viewer (experimental/), MJX's test
 # data and the asset trees of non-Fetch robots are left out to keep the bundle small (gymnasium_robotics
 # imports pettingzoo for its multi-agent envs at import time, so it is packed too).
