@@ -288,22 +288,25 @@ PYTEST_SESSION = re.compile(r"\b(?:per|test) session\b|scope=\"session\"", re.IG
 OUTSIDE = re.compile(r"(?<![\w.-])(?:\.\./)*shared/")
 
 
-def test_no_development_process_words():
-    found = [
+def offending_lines(matches) -> list[str]:
+    """``path:line: text`` of every line of the repository's texts for which ``matches(path, line)`` holds."""
+    return [
         f"{name}:{i}: {line.strip()[:100]}"
         for name, text in repository_texts()
         for i, line in enumerate(text.splitlines(), 1)
-        if PROCESS.search(PYTEST_SESSION.sub("", line))
+        if matches(name, line)
     ]
+
+
+def test_no_development_process_words():
+    found = offending_lines(lambda name, line: PROCESS.search(PYTEST_SESSION.sub("", line)))
     assert not found, found
 
 
 def test_nothing_points_outside_the_repository():
     assert (ROOT / "docs" / "DESIGN.md").is_file()
-    found = [
-        f"{name}:{i}"
-        for name, text in repository_texts()
-        for i, line in enumerate(text.splitlines(), 1)
-        if OUTSIDE.search(line) or (not name.startswith("docs/") and re.search(r"(?<!docs/)\bDESIGN\.md", line))
-    ]
+    found = offending_lines(
+        lambda name, line: OUTSIDE.search(line)
+        or (not name.startswith("docs/") and re.search(r"(?<!docs/)\bDESIGN\.md", line))
+    )
     assert not found, found
