@@ -5,7 +5,7 @@ optionally under physics overrides, and writes ``fidelity.json`` with the
 initial-grip error and, per recorded sequence, the grip/finger/object
 deviations in millimetres, for the MJX env and (grip path) for the same MJCF
 stepped by MuJoCo's C engine (and the MJX path's distance from that C path:
-the engine's own deviation). The README's fidelity table comes from this file.
+the engine's own deviation). docs/FIDELITY.md's tables come from these files (``make docs``).
 
     python -m experiments.fidelity --out experiments/results
     python -m experiments.fidelity --out /tmp --tasks FetchPush --set iterations=10

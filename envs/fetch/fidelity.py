@@ -6,8 +6,8 @@ environment) holds, per task, start states and open-loop action sequences
 with the original's observation, qpos and qvel paths. Here each start state
 is mapped joint by joint onto the MJX model (the joints the reimplementation
 fixes are dropped), every sequence runs in one jitted, vmapped rollout, and
-:func:`compare` reduces the paths to the numbers the tests bound and the
-README reports.
+:func:`compare` reduces the paths to the numbers the tests bound and
+docs/FIDELITY.md tables.
 """
 
 from __future__ import annotations
