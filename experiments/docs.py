@@ -607,7 +607,8 @@ def ablation_results(ctx: Context) -> str:
         return (
             f"The E0-E3 grid (`experiments/ablation.json`: {', '.join(grid.task_names)}, {grid.seeds} seeds each) "
             "has not been run yet. `make ablation` runs it on a GPU, pair after pair (or a part of it: "
-            '`make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"`), and rebuilds its '
+            '`make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"`, or what fits a window of GPU '
+            'time: `ABLATION_ARGS="--budget 30"`), and rebuilds its '
             f"[report]({report_link}); `make docs` then puts its table and learning curves here. "
             f"[docs/ABLATION.md]({guide}) says what it runs."
         )
