@@ -21,8 +21,10 @@
 #   profile   bench_train --parts profile at the grid's size (PROFILE_ENVS envs x PROFILE_SEEDS seeds, every
 #             experiment on FetchPush, E0's physics on PROFILE_TASKS): OUT/bench_train_profile.json, the record
 #             experiments.cost estimates GPU minutes from (PROFILE_S, 400)
-#   cell      experiments.ablation CELL_ARGS (e.g. "--tasks FetchPush --exps E0"): train the selected pairs,
-#             play them on the original, results under OUT/ablation (CELL_S, 560)
+#   cell      experiments.ablation CELL_ARGS (e.g. "--tasks FetchPush --exps E0", or "--budget 8": the owed pairs
+#             that fit 8 minutes): train the selected pairs, play them on the original; results under OUT/ablation,
+#             which starts as a copy of the committed experiments/results/ablation, so done pairs are skipped
+#             (CELL_S, 560)
 #   compile   experiments.compile_split: the evaluation rollout's share of the compile (COMPILE_S, 200)
 #   curve     one E0 FetchPush run of CURVE_EPOCHS epochs, 5 seeds: its curves,
 #             metrics and summary                               (CURVE_S, 300)
@@ -32,6 +34,7 @@
 # GPU_REF/python), and warp-lang 1.18.0 from the parts under .gpu/warp/ (warp-install.sh). Without
 # .gpu/, the packages must be importable already (pip install -e '.[warp]'). A part that needs
 # MJX-Warp stops with a message while warp-lang is not installed.
+# OUT_DIR/timing.tsv: the seconds of each unpack and install step and of each part.
 # PACK_TO=DIR: OUT_DIR.tgz is also copied into DIR every 15 s and at the end, so a job that a time
 # limit ends early still leaves what it measured there.
 set -u
@@ -46,21 +49,30 @@ if [ -n "${PACK_TO:-}" ]; then
   packer=$!
 fi
 export PYTHONUNBUFFERED=1
+# seconds of each setup step and part, appended to OUT_DIR/timing.tsv (what a fresh host pays before its first figure)
+since() { awk -v a="$1" -v b="$EPOCHREALTIME" 'BEGIN { printf "%.1f", b - a }'; }
+stamp() { printf '%s\t%s\n' "$1" "$(since "$2")" >>"$out/timing.tsv"; }
+t=$EPOCHREALTIME
 site=${GPU_SITE:-/tmp/site}
 ref=${GPU_REF:-/tmp/ref}
 if [ -f .gpu/site.tgz ] && [ ! -d "$site/mujoco" ]; then
   mkdir -p "$site" && tar xzf .gpu/site.tgz -C "$site" || exit 1
 fi
+stamp unpack-site "$t"
 export PYTHONPATH=$site:$PWD
 warp_ready=0
+t=$EPOCHREALTIME
 if [ -d .gpu/warp ]; then
   bash .gpu/warp/warp-install.sh .gpu/warp "$site" && warp_ready=1
+  stamp warp-install "$t"
 elif python3 -c "import warp" 2>/dev/null; then
   warp_ready=1
 fi
+t=$EPOCHREALTIME
 if [ -f .gpu/ref.tgz ] && [ ! -x "$ref/python" ]; then
   mkdir -p "$ref/py" && tar xzf .gpu/ref.tgz -C "$ref/py" || exit 1
   printf '#!/bin/sh\nPYTHONPATH=%s/py:%s exec python3 "$@"\n' "$ref" "$site" >"$ref/python" && chmod +x "$ref/python"
+  stamp unpack-ref "$t"
 fi
 original=()
 if [ -n "${ENVS_ORIGINAL:-}" ] && [ -x "$ref/python" ]; then
@@ -73,6 +85,7 @@ nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader | tee
 quiet() { grep -v "import warp\|mujoco_warp"; }
 for part in "$@"; do
   echo "== $part $(date +%T)"
+  t=$EPOCHREALTIME
   case $part in
     replay) timeout "${REPLAY_S:-120}" python3 -m experiments.bench_replay --out "$out" ;;
     agent) timeout "${AGENT_S:-100}" python3 -m experiments.bench_agent --out "$out" ;;
@@ -94,7 +107,8 @@ for part in "$@"; do
       --envs "${PROFILE_ENVS:-256}" --profile-seeds "${PROFILE_SEEDS:-5}" --exps "${PROFILE_EXPS:-E0,E1,E2,E3}" \
       --sps-cycles "${PROFILE_CYCLES:-2}" --repeats 2 \
       --profile-tasks "${PROFILE_TASKS:-FetchPickAndPlace,FetchSlide}" ;;
-    cell) timeout "${CELL_S:-560}" python3 -m experiments.ablation ${CELL_ARGS:-} --original-python "$ref/python" \
+    cell) mkdir -p "$out/ablation" && cp -r experiments/results/ablation/. "$out/ablation/" \
+      && timeout "${CELL_S:-560}" python3 -m experiments.ablation ${CELL_ARGS:-} --original-python "$ref/python" \
       --runs-dir /tmp/ablation-runs --results-dir "$out/ablation" ;;
     compile) timeout "${COMPILE_S:-200}" python3 -m experiments.compile_split --out "$out" ;;
     curve) timeout "${CURVE_S:-300}" python3 -m phes_jax.run --exp E0 --env FetchPush --epochs "${CURVE_EPOCHS:-10}" \
@@ -102,6 +116,7 @@ for part in "$@"; do
       && cp /tmp/curve/*.png /tmp/curve/*.json /tmp/curve/*.csv /tmp/curve/*.jsonl "$out/curve/" 2>/dev/null ;;
     *) echo "unknown part $part" ;;
   esac 2>&1 | quiet
+  stamp "part-$part" "$t"
 done
 [ -z "$packer" ] || kill "$packer"
 pack
