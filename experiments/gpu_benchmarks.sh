@@ -57,8 +57,8 @@ site=${GPU_SITE:-/tmp/site}
 ref=${GPU_REF:-/tmp/ref}
 if [ -f .gpu/site.tgz ] && [ ! -d "$site/mujoco" ]; then
   mkdir -p "$site" && tar xzf .gpu/site.tgz -C "$site" || exit 1
+  stamp unpack-site "$t"
 fi
-stamp unpack-site "$t"
 export PYTHONPATH=$site:$PWD
 warp_ready=0
 t=$EPOCHREALTIME
