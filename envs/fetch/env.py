@@ -9,10 +9,10 @@ Control, observation, reset and reward follow the original's
 * PickAndPlace's two position actuators get ``ctrl = finger qpos + a[3]``;
   Reach, Push and Slide ignore ``a[3]`` and pin both finger qpos to 0 after
   the substeps (then a forward pass, as the original's ``_step_callback``);
-* ``n_substeps`` physics steps per env step (``physics.substep``: MJX-Warp's
-  ``mjx.step``, or MJX-JAX's plus the C engine's weld reference term that it
-  lacks); as with ``mj_step``, positions in the observation come from the
-  forward pass of the last substep;
+* ``n_substeps`` physics steps per env step (``physics.advance``: MuJoCo C's
+  ``mj_step``, MJX-Warp's ``mjx.step``, or MJX-JAX's plus the C engine's weld
+  reference term that it lacks); as with ``mj_step``, positions in the
+  observation come from the forward pass of the last substep;
 * site velocities are ``jac(site) @ qvel``, times ``dt = n_substeps * timestep``.
 
 With ``goal_box`` set, the goals' xy is drawn from that box of the goal range
@@ -26,9 +26,10 @@ constraint rows (its buffers are sized so that it cannot, for up to
 ``worlds`` envs per call) is counted in ``metrics["overflow"]``.
 
 The physics implementation (``impl``) is resolved once, at construction:
-``env.config.impl`` is ``"jax"`` or ``"warp"``, never ``"auto"``. States of
-both merge with ``mjx.Data.where``: MJX-Warp's contact pool is shared by all
-worlds of a call, so a ``jax.tree.map`` select over ``Data`` would break it.
+``env.config.impl`` is ``"c"``, ``"jax"`` or ``"warp"``, never ``"auto"``.
+States of all three are ``mjx.Data`` and merge with ``mjx.Data.where``:
+MJX-Warp's contact pool is shared by all worlds of a call, so a
+``jax.tree.map`` select over ``Data`` would break it.
 """
 
 from __future__ import annotations
@@ -75,11 +76,12 @@ class FetchConfig:
 
     Task constants are those of the original's ``__init__``; ``n_substeps * timestep``
     must stay the original's 0.04 s control period. ``impl`` picks the physics
-    implementation: ``"warp"`` (MJX-Warp), ``"jax"`` (MJX-JAX) or ``"auto"`` (warp
-    where the default device is a CUDA GPU and warp-lang imports, else jax).
+    implementation: ``"c"`` (MuJoCo's C engine on the host, CPU devices only),
+    ``"warp"`` (MJX-Warp), ``"jax"`` (MJX-JAX) or ``"auto"`` (warp where the default
+    device is a CUDA GPU and warp-lang imports, c where it is the CPU, else jax).
     ``worlds`` is the most envs one call steps (every vmapped axis multiplied:
     seeds x envs); MJX-Warp's contact pool is sized for that many. ``puck`` is the
-    Slide puck's shape: the original's ``"cylinder"`` (MJX-Warp only) or a
+    Slide puck's shape: the original's ``"cylinder"`` (MuJoCo C and MJX-Warp) or a
     ``puck_sides``-gon ``"prism"`` (MJX-JAX has no cylinder-box collision);
     ``"auto"`` takes the cylinder where the physics can collide it. The solver runs 10 Newton and 10
     line-search iterations, not the original's 100 / 50: in float32 the original's
@@ -234,7 +236,7 @@ class FetchEnv(GoalEnv):
     def __init__(self, name: str, config: FetchConfig):
         config.validate()
         impl = physics.resolve_impl(config.impl)
-        puck = ("cylinder" if impl == "warp" else "prism") if config.puck == "auto" else config.puck
+        puck = ("prism" if impl == "jax" else "cylinder") if config.puck == "auto" else config.puck
         require(
             not (impl == "jax" and puck == "cylinder"),
             "puck",
@@ -263,16 +265,16 @@ class FetchEnv(GoalEnv):
 
     @property
     def physics(self) -> str:
-        return f"mjx-{self.config.impl}"
+        return "mujoco-c" if self.config.impl == "c" else f"mjx-{self.config.impl}"
 
     @property
     def shards_over_devices(self) -> bool:
-        # MJX-Warp's custom calls take every world of a call on one device
+        # MJX-Warp's custom calls, and MuJoCo C's host callback, take every world of a call on one device
         return self.config.impl == "jax"
 
     def sized_for(self, worlds: int) -> "FetchEnv":
-        """This task with MJX-Warp's contact pool sized for ``worlds`` envs per call (MJX-JAX: itself)."""
-        if self.config.impl == "jax" or worlds == self.config.worlds:
+        """This task with MJX-Warp's contact pool sized for ``worlds`` envs per call (others: itself)."""
+        if self.config.impl != "warp" or worlds == self.config.worlds:
             return self
         return FetchEnv(self.name, dataclasses.replace(self.config, worlds=worlds))
 
@@ -410,14 +412,10 @@ class FetchEnv(GoalEnv):
             mocap_pos=(data.xpos[body] + action[:3] * MAX_POS_DELTA)[None],
             mocap_quat=(data.xquat[body] + GRIPPER_QUAT)[None],
         )
+        # blocked fingers: the original pins their qpos to 0 after the substeps, then runs mj_forward
+        pin = fm.finger_qpos_adr if self.config.block_gripper else np.zeros(0, np.int32)
         with jax.default_matmul_precision(self.config.matmul_precision):
-            data = jax.lax.fori_loop(0, self.config.n_substeps, lambda _, d: physics.substep(self.sys, d), data)
-            if self.config.block_gripper:
-                # the original's mj_forward after pinning; the next substep recomputes
-                # everything else, so only what the observation and mocap read is refreshed
-                data = data.replace(qpos=data.qpos.at[fm.finger_qpos_adr].set(0.0))
-                data = mjx.com_pos(self.sys, mjx.kinematics(self.sys, data))
-        return data
+            return physics.advance(self.sys, data, self.config.n_substeps, pin)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Applies ``action``; ``done`` is 1 once ``episode_length`` steps have run."""

@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from envs.base import State
+from envs.fetch import physics
 from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA, FetchEnv
 
 REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "fetch_reference"
@@ -70,7 +70,7 @@ def state_at(env: FetchEnv, qpos: jax.Array, qvel: jax.Array, goal: jax.Array) -
     obj_xy = qpos[env.fm.object_qpos_adr : env.fm.object_qpos_adr + 2] if env.config.has_object else None
     state = env.reset_to(obj_xy, goal)
     with jax.default_matmul_precision(env.config.matmul_precision):
-        data = mjx.forward(env.sys, state.pipeline_state.replace(qpos=qpos, qvel=qvel))
+        data = physics.forward(env.sys, state.pipeline_state.replace(qpos=qpos, qvel=qvel))
     obs = env._obs(data)
     return state.replace(pipeline_state=data, obs={**state.obs, "observation": obs, "achieved_goal": env._achieved(obs)})
 
@@ -96,7 +96,8 @@ def rollout(env: FetchEnv, state: State, actions: jax.Array) -> dict[str, jax.Ar
 
 # MJX-JAX: one episode at a time (on a CPU a vmapped MJX-JAX rollout of a few dozen episodes
 # runs for tens of minutes, one env at a time takes seconds per episode after one compile).
-# MJX-Warp: every episode in one vmapped rollout (its CPU kernels cost per call, hardly per world).
+# MuJoCo C and MJX-Warp: every episode in one vmapped rollout (one host callback, or one call of
+# Warp's CPU kernels, which cost per call, hardly per world, steps them all).
 _rollout = jax.jit(rollout, static_argnums=0)
 _state_at = jax.jit(state_at, static_argnums=0)
 _reset = jax.jit(lambda env, rng: env.reset(rng), static_argnums=0)
@@ -118,8 +119,8 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
     The recorded runs are the 50-step sequences plus ``obs_layout`` (its 5
     actions padded with zeros). ``kick`` starts from :func:`kick_state` with
     random actions, so the divergence guard must fire on its first step. On
-    MJX-Warp every episode runs in one vmapped rollout (``env.config.worlds``
-    must hold them all), on MJX-JAX one at a time.
+    MuJoCo C and MJX-Warp every episode runs in one vmapped rollout (MJX-Warp:
+    ``env.config.worlds`` must hold them all), on MJX-JAX one at a time.
 
     Returns:
       ``{"sequences": {name: paths}, "random": paths}``, paths as numpy arrays from :func:`rollout`.
@@ -136,8 +137,8 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
     actions.append(rng.uniform(-1, 1, (T, A)))
     actions = np.concatenate([np.stack(actions), rng.uniform(-1, 1, (n_random, T, A))])
     resets = [_reset(env, k) for k in jax.random.split(jax.random.PRNGKey(seed), n_random)]
-    if env.config.impl == "warp":
-        if len(actions) > env.config.worlds:
+    if env.config.impl != "jax":
+        if env.config.impl == "warp" and len(actions) > env.config.worlds:
             raise ValueError(f"{len(actions)} episodes in one rollout need the env built with worlds >= {len(actions)}")
         qpos = np.stack([q for q, _ in starts] + [np.asarray(r.pipeline_state.qpos) for r in resets])
         qvel = np.stack([v for _, v in starts] + [np.asarray(r.pipeline_state.qvel) for r in resets])

@@ -1,8 +1,11 @@
-"""One physics substep as MuJoCo's C engine takes it, on either MJX implementation.
+"""The physics of a Fetch control step on each implementation: MuJoCo C, MJX-Warp or MJX-JAX.
 
-MJX 3.17 has two implementations behind one API (``mjx.Model.impl``):
-MJX-Warp (``"warp"``, MuJoCo Warp's kernels through XLA custom calls; CUDA
-GPUs, and slowly the CPU) and MJX-JAX (``"jax"``, pure XLA). MJX-Warp's
+Three implementations (``IMPLS``): MuJoCo's C engine itself (``"c"``, on the
+host, through one ``jax.pure_callback`` per control step: ``envs.fetch.c_engine``;
+the default on a CPU), and MJX 3.17's two behind one API (``mjx.Model.impl``):
+MJX-Warp (``"warp"``, MuJoCo Warp's kernels through XLA custom calls; the
+default on CUDA GPUs, and slowly the CPU) and MJX-JAX (``"jax"``, pure XLA).
+:func:`advance` runs a control step's substeps on any of them. MJX-Warp's
 ``mjx.step`` already takes the C engine's steps; MJX-JAX's does not, and
 :func:`substep` corrects it:
 
@@ -36,10 +39,11 @@ from mujoco.mjx._src.types import tree_path_to_attr_str
 from mujoco.mjx.warp.types import DATA_NON_VMAP
 
 from envs.base import require
+from envs.fetch.c_engine import Engine, put_data
 from envs.fetch.model import bounds
 
 
-IMPLS = ("jax", "warp")
+IMPLS = ("jax", "warp", "c")
 # MJX-Warp's overflow bits that mean lost work (contacts, constraint rows, collision candidates);
 # reaching the solver's iteration limits is not among them (it is the expected case in float32).
 _ITERATION_BITS = 1 << 9 | 1 << 10  # mujoco_warp OverflowType.ITERATIONS | LS_ITERATIONS
@@ -60,29 +64,37 @@ def cuda_default() -> bool:
 
 
 def resolve_impl(impl: str) -> str:
-    """The implementation ``"auto"``, ``"jax"`` or ``"warp"`` stands for here.
+    """The implementation ``"auto"``, ``"c"``, ``"jax"`` or ``"warp"`` stands for here.
 
     ``"auto"``: MJX-Warp where the default device is a CUDA GPU and warp-lang
-    imports, else MJX-JAX.
+    imports, MuJoCo C where it is the CPU, else MJX-JAX.
 
     Raises:
-      ConfigError: an unknown name, or ``"warp"`` without warp-lang or on a device
-        that is neither a CUDA GPU nor the CPU.
+      ConfigError: an unknown name, ``"c"`` on a device that is not the CPU, or
+        ``"warp"`` without warp-lang or on a device that is neither a CUDA GPU nor the CPU.
     """
     require(impl in ("auto", *IMPLS), "impl", f"must be 'auto' or one of {IMPLS}, got {impl!r}")
+    platform = jax.devices()[0].platform
     if impl == "auto":
-        return "warp" if cuda_default() and warp_available() else "jax"
+        return "warp" if cuda_default() and warp_available() else "c" if platform == "cpu" else "jax"
+    if impl == "c":
+        require(
+            platform == "cpu",
+            "impl",
+            f"'c' steps MuJoCo's C engine on the host, for a CPU device, not {platform} (each step would copy "
+            "the envs to the host and back); use impl='warp' or 'auto' (or JAX_PLATFORMS=cpu)",
+        )
     if impl == "warp":
         require(
             warp_available(),
             "impl",
             "'warp' needs MuJoCo Warp's runtime warp-lang 1.18.0: pip install -e '.[warp]' "
-            "(or impl='jax'/'auto')",
+            "(or impl='c'/'jax'/'auto')",
         )
         require(
-            cuda_default() or jax.devices()[0].platform == "cpu",
+            cuda_default() or platform == "cpu",
             "impl",
-            f"'warp' runs on CUDA GPUs and the CPU, not on {jax.devices()[0].platform}; use impl='jax'",
+            f"'warp' runs on CUDA GPUs and the CPU, not on {platform}; use impl='jax'",
         )
     return impl
 
@@ -94,9 +106,12 @@ def check_model(model: mujoco.MjModel, impl: str) -> None:
     constraints that are all body-to-body welds (their rows come first in the
     constraint arrays), and no cylinder-box pair (MJX-JAX has no collision
     function for it). MJX-Warp: contacts and rows that ``model.bounds`` can bound.
+    MuJoCo C: any model (it is ``mj_step``).
     """
     if impl not in IMPLS:
         raise ValueError(f"physics implementation must be one of {IMPLS}, got {impl!r}")
+    if impl == "c":
+        return
     if impl == "warp":
         bounds(model)
         return
@@ -111,14 +126,17 @@ def check_model(model: mujoco.MjModel, impl: str) -> None:
         raise ValueError("envs.fetch.physics.substep corrects body-to-body weld equalities only")
 
 
-def place(model: mujoco.MjModel, data: mujoco.MjData, impl: str, worlds: int) -> tuple[mjx.Model, mjx.Data]:
+def place(model: mujoco.MjModel, data: mujoco.MjData, impl: str, worlds: int) -> tuple[mjx.Model | Engine, mjx.Data]:
     """``model`` and ``data`` on the default device for ``impl``.
 
+    MuJoCo C: an ``c_engine.Engine`` of ``model`` and ``c_engine.put_data``'s ``mjx.Data``.
     MJX-Warp: the contact pool holds ``bounds(model).contacts`` per world for
     ``worlds`` worlds stepped in one call (every vmapped axis multiplied), the
     constraint arrays ``bounds(model).rows`` per world, and only lossy overflows
     print a warning (not the solver reaching its iteration limits).
     """
+    if impl == "c":
+        return Engine(model), put_data(model, data)
     if impl == "jax":
         return mjx.put_model(model, impl="jax"), mjx.put_data(model, data, impl="jax")
     import warp
@@ -205,6 +223,25 @@ def substep(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     d = mjx.fwd_acceleration(m, d)
     d = mjx.solve(m, d)
     return mjx.euler(m, d)
+
+
+def advance(m: mjx.Model | Engine, d: mjx.Data, n_substeps: int, pin: np.ndarray) -> mjx.Data:
+    """``n_substeps`` calls of ``mj_step`` (:func:`substep` on MJX) from ``d``; then, when ``pin`` (qpos
+    addresses) is not empty, those qpos set to 0 and the forward pass that refreshes what the observation
+    and the next control read (MuJoCo C: ``mj_forward``; MJX: kinematics and ``com_pos``)."""
+    if isinstance(m, Engine):
+        return m.run(d, n_substeps, tuple(pin))
+    d = jax.lax.fori_loop(0, n_substeps, lambda _, x: substep(m, x), d)
+    if len(pin):
+        # the next substep recomputes everything else
+        d = d.replace(qpos=d.qpos.at[pin].set(0.0))
+        d = mjx.com_pos(m, mjx.kinematics(m, d))
+    return d
+
+
+def forward(m: mjx.Model | Engine, d: mjx.Data) -> mjx.Data:
+    """``mj_forward`` (MJX: ``mjx.forward``) at ``d``'s state."""
+    return m.run(d, 0) if isinstance(m, Engine) else mjx.forward(m, d)
 
 
 def clear_overflow(d: mjx.Data) -> mjx.Data:
