@@ -1,4 +1,7 @@
-"""Test setup: CPU only, float32, offscreen MuJoCo rendering, and one compiled MJX Fetch env per task per session."""
+"""Test setup: CPU only, float32, offscreen MuJoCo rendering, and one compiled Fetch env per task and physics per session.
+
+Tests that need physics but do not test an MJX implementation step MuJoCo's C engine (``impl="c"``).
+"""
 
 import os
 
@@ -14,11 +17,11 @@ FETCH_TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 
 
 @functools.lru_cache(maxsize=None)
-def fetch_env(name: str):
-    """One env object per task per session, so jitted functions keyed on it compile once."""
+def fetch_env(name: str, impl: str = "c"):
+    """One env object per task and physics implementation per session, so jitted functions keyed on it compile once."""
     import envs
 
-    return envs.make(name)
+    return envs.make(name, impl=impl)
 
 
 @functools.lru_cache(maxsize=None)
@@ -30,32 +33,29 @@ def reference():
 
 
 @functools.lru_cache(maxsize=None)
-def fetch_run(name: str):
-    """Every recorded run, a divergence kick and 16 random-action episodes of ``name``, once per session."""
+def fetch_run(name: str, impl: str = "c"):
+    """Every recorded run, a divergence kick and 16 random-action episodes of ``name`` on ``impl``, once per session."""
     from envs.fetch import fidelity
 
     arrays, meta = reference()
-    return fidelity.run_task(fetch_env(name), arrays, meta, n_random=16)
+    return fidelity.run_task(fetch_env(name, impl), arrays, meta, n_random=16)
 
 
 def control_start(env):
-    """``(m, d)``: MuJoCo C data at the start of ``env``'s first recorded free-space run, with its first
-    action applied to the mocap (what one control step of the env steps from)."""
+    """``(m, d)``: MuJoCo C data at the start of ``env``'s first recorded free-space run, with the controls of
+    its first action set (what one control step of the env steps from)."""
     import mujoco
-    import numpy as np
 
     from envs.fetch import fidelity
-    from envs.fetch.env import GRIPPER_QUAT, MAX_POS_DELTA
 
     arrays, meta = reference()
     p, name = fidelity.PREFIX[env.name], fidelity.sequences(arrays, env.name)[0]
-    m = env.fm.mj_model
+    m, fm = env.fm.mj_model, env.fm
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = fidelity.map_state(env, meta, arrays[f"{p}/{name}/start_qpos"], arrays[f"{p}/{name}/start_qvel"])
     mujoco.mj_forward(m, d)
-    a = np.clip(arrays[f"{p}/{name}/actions"][0], -1.0, 1.0)
-    d.mocap_pos[0] = d.xpos[env.fm.gripper_body] + a[:3] * MAX_POS_DELTA
-    d.mocap_quat[0] = d.xquat[env.fm.gripper_body] + GRIPPER_QUAT
+    a = arrays[f"{p}/{name}/actions"][0]
+    fidelity.set_controls(d, a, fm.gripper_body, fm.finger_act, fm.finger_qpos_adr, env.config.block_gripper)
     return m, d
 
 

@@ -1,9 +1,12 @@
-"""The MJX Fetch tasks against the original gymnasium-robotics 1.4.2 envs (recorded reference).
+"""The Fetch tasks against the original gymnasium-robotics 1.4.2 envs (recorded reference).
 
-Bounds come from the issue: initial grip within 1 mm, free-space grip paths
-within 5 mm over 50 steps, a scripted push within 2 cm, a scripted grasp that
-lifts in both. Every Fetch function is compiled once per task per session
-(``conftest.fetch_run``).
+The recorded runs are replayed on MuJoCo C (``impl="c"``) and on MJX-JAX
+(``impl="jax"``; MJX-Warp's replays are in ``tests/test_warp.py``). Bounds
+for MJX-JAX come from the issue: initial grip within 1 mm, free-space grip
+paths within 5 mm over 50 steps, a scripted push within 2 cm, a scripted
+grasp that lifts in both; MuJoCo C is held to bounds at least as tight as
+MJX-Warp's. Every Fetch function is compiled once per task and physics per
+session (``conftest.fetch_run``).
 """
 
 import jax
@@ -19,6 +22,8 @@ from envs.fetch import fidelity
 from tests.conftest import FETCH_TASKS, fetch_env, fetch_run, reference
 
 TABLE_TOP = {"FetchReach": 0.4, "FetchPush": 0.4, "FetchSlide": 0.4, "FetchPickAndPlace": 0.4}
+# the physics the recorded runs are replayed on here
+REPLAYED = ("c", "jax")
 DESIGN_GRIP = {
     "FetchReach": [1.3418, 0.7491, 0.5347],
     "FetchPickAndPlace": [1.3418, 0.7491, 0.5347],
@@ -120,11 +125,12 @@ def test_reset_observation_equals_a_forward_pass(task):
 
 
 @pytest.mark.mjx_replay
+@pytest.mark.parametrize("impl", REPLAYED)
 # -- observation layout ---------------------------------------------------------------------------
-def test_observation_slices_mean_what_the_original_means(task):
+def test_observation_slices_mean_what_the_original_means(task, impl):
     """Replays the original's obs-layout run (object tossed and tumbling) and checks every slice."""
-    env = fetch_env(task)
-    ours = fetch_run(task)["sequences"]["obs_layout"]["obs"][:6]
+    env = fetch_env(task, impl)
+    ours = fetch_run(task, impl)["sequences"]["obs_layout"]["obs"][:6]
     ref = lambda k: _ref(task, f"obs_layout/{k}")
     # positions and velocities over the run's first 5 steps: within the free-space bound
     tol = 5e-3
@@ -147,11 +153,12 @@ def test_observation_slices_mean_what_the_original_means(task):
 
 
 @pytest.mark.mjx_replay
+@pytest.mark.parametrize("impl", REPLAYED)
 @pytest.mark.parametrize("task", ["FetchReach", "FetchPush"])
-def test_velocities_are_site_velocities_times_dt(task):
+def test_velocities_are_site_velocities_times_dt(task, impl):
     """On our own states, velocity slices equal MuJoCo's site velocities (mj_objectVelocity) x 0.04."""
-    env = fetch_env(task)
-    run = fetch_run(task)["random"]
+    env = fetch_env(task, impl)
+    run = fetch_run(task, impl)["random"]
     m, d = env.fm.mj_model, mujoco.MjData(env.fm.mj_model)
     for t in (5, 30, 50):
         d.qpos[:], d.qvel[:] = run["qpos"][0, t], run["qvel"][0, t]
@@ -188,7 +195,7 @@ def test_free_space_model_follows_the_original(task):
 
 
 def test_a_fixed_base_drops_the_slides_and_the_floor_support():
-    floor, fixed = envs.make("FetchPush", impl="jax"), envs.make("FetchPush", impl="jax", base="fixed")
+    floor, fixed = fetch_env("FetchPush"), envs.make("FetchPush", impl="c", base="fixed")
     mf, mx = floor.fm.mj_model, fixed.fm.mj_model
     assert (mx.nq, mx.nv, mx.npair) == (mf.nq - 3, mf.nv - 3, mf.npair - 1)
     # the same place: the grip after the setup agrees to the setup's sensitivity, not to the 0.405 m slide
@@ -198,27 +205,37 @@ def test_a_fixed_base_drops_the_slides_and_the_floor_support():
     assert 3e-4 < dev.max() < 3e-3  # the trade the option documents
 
 
-# The issue's bound. MJX without the C engine's weld reference term (envs.fetch.physics)
-# drifted 7-12 mm here; with it the MJX env's free-space paths stay within 1.5 mm.
-MJX_FREE_SPACE_BOUND = 5e-3
+# MJX-JAX: the issue's bound. MJX without the C engine's weld reference term (envs.fetch.physics)
+# drifted 7-12 mm here; with it the MJX env's free-space paths stay within 1.5 mm. MuJoCo C: the bound of
+# the same MJCF stepped in float64 (test_free_space_model_follows_the_original; MJX-Warp's is 0.25 mm).
+FREE_SPACE_BOUND = {"jax": 5e-3, "c": 1e-4}
+# MuJoCo C with the state rounded to float32 between control steps, against it in float64: 0.2-0.4 um here
+FLOAT32_STATE_BOUND = 2e-6
 
 
 @pytest.mark.mjx_replay
-def test_free_space_mjx_env_follows_the_original(task):
-    env = fetch_env(task)
-    arrays, _ = reference()
-    dev = fidelity.compare(env, arrays, fetch_run(task))
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_free_space_env_follows_the_original(task, impl):
+    env = fetch_env(task, impl)
+    arrays, meta = reference()
+    run = fetch_run(task, impl)
+    dev = fidelity.compare(env, arrays, run)
     free = [n for n in dev if n.startswith("free_")]
     assert len(free) >= 2
     for name in free:
-        assert dev[name]["grip_max"] <= MJX_FREE_SPACE_BOUND, (name, dev[name])
+        assert dev[name]["grip_max"] <= FREE_SPACE_BOUND[impl], (name, dev[name])
         assert dev[name]["finger_max"] <= 2e-3, (name, dev[name])
+        if impl == "c":
+            c_path = fidelity.replay_mujoco(env, arrays, meta, name)
+            vs_float64 = np.linalg.norm(run["sequences"][name]["obs"][:, 0:3] - c_path, axis=1).max()
+            assert vs_float64 <= FLOAT32_STATE_BOUND, (name, vs_float64)
 
 
 @pytest.mark.mjx_replay
-def test_gripper_opens_and_closes_like_the_original():
-    env = fetch_env("FetchPickAndPlace")
-    ours = fetch_run("FetchPickAndPlace")["sequences"]["free_gripper"]["obs"][:, 9:11]
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_gripper_opens_and_closes_like_the_original(impl):
+    env = fetch_env("FetchPickAndPlace", impl)
+    ours = fetch_run("FetchPickAndPlace", impl)["sequences"]["free_gripper"]["obs"][:, 9:11]
     ref = _ref("FetchPickAndPlace", "free_gripper/obs")[:, 9:11]
     assert ours[15].min() > 0.045 and ref[15].min() > 0.045  # open after 15 steps of +1
     assert ours[30].max() < 0.005 and ref[30].max() < 0.005  # closed after 15 steps of -1
@@ -226,36 +243,47 @@ def test_gripper_opens_and_closes_like_the_original():
     assert env.fm.finger_act.size == 2
 
 
+# Where the pushed and the grasped object land, off the original's: MJX-JAX 1.2 and 0.7 mm, MuJoCo C 0.4 and
+# 0.7 mm (MJX-Warp: 1.3 and 0.7 mm, bounded at 20 mm in tests/test_warp.py)
+CONTACT_BOUND = {"jax": 0.02, "c": 2e-3}
+
+
 @pytest.mark.mjx_replay
-def test_scripted_push_moves_the_object_where_the_original_does():
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_scripted_push_moves_the_object_where_the_original_does(impl):
     arrays, _ = reference()
-    dev = fidelity.compare(fetch_env("FetchPush"), arrays, fetch_run("FetchPush"))["push"]
+    dev = fidelity.compare(fetch_env("FetchPush", impl), arrays, fetch_run("FetchPush", impl))["push"]
     assert dev["object_moved_ref"] > 0.05 and dev["object_moved"] > 0.05
-    assert dev["object_final"] <= 0.02, dev
+    assert dev["object_final"] <= CONTACT_BOUND[impl], dev
 
 
 @pytest.mark.mjx_replay
-def test_scripted_grasp_lifts_the_object_in_both():
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_scripted_grasp_lifts_the_object_in_both(impl):
     arrays, _ = reference()
-    dev = fidelity.compare(fetch_env("FetchPickAndPlace"), arrays, fetch_run("FetchPickAndPlace"))["grasp"]
+    dev = fidelity.compare(fetch_env("FetchPickAndPlace", impl), arrays, fetch_run("FetchPickAndPlace", impl))["grasp"]
     assert dev["lift_ref"] > 0.05 and dev["lift"] > 0.05, dev
-    assert dev["object_final"] <= 0.02, dev
+    assert dev["object_final"] <= CONTACT_BOUND[impl], dev
 
 
 @pytest.mark.mjx_replay
-def test_slide_strike_sends_the_puck_sliding_as_in_the_original():
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_slide_strike_sends_the_puck_sliding_as_in_the_original(impl):
     arrays, _ = reference()
-    dev = fidelity.compare(fetch_env("FetchSlide"), arrays, fetch_run("FetchSlide"))["strike"]
+    dev = fidelity.compare(fetch_env("FetchSlide", impl), arrays, fetch_run("FetchSlide", impl))["strike"]
     assert dev["object_moved_ref"] > 0.2 and dev["object_moved"] > 0.2
-    # the puck is a 16-gon prism: on MuJoCo C it lands 34 mm from the original after 516 mm
+    # MJX-JAX's puck is a 16-gon prism, which MuJoCo C (float64) lands 34 mm from the original after 516 mm;
+    # MuJoCo C's is the original's cylinder, which this MuJoCo (3.17; the recording is 3.11's) lands 77 mm
+    # off in float64, 72 mm with float32 state: a sliding puck amplifies any difference
     assert dev["object_final"] <= 0.2 * dev["object_moved_ref"], dev
 
 
 @pytest.mark.mjx_replay
+@pytest.mark.parametrize("impl", REPLAYED)
 # -- stability ------------------------------------------------------------------------------------
-def test_random_actions_stay_physical(task):
-    env = fetch_env(task)
-    run = fetch_run(task)["random"]
+def test_random_actions_stay_physical(task, impl):
+    env = fetch_env(task, impl)
+    run = fetch_run(task, impl)["random"]
     obs, qpos = run["obs"], run["qpos"]
     assert np.isfinite(obs).all() and np.isfinite(qpos).all()
     assert run["diverged"].sum() == 0
@@ -276,10 +304,11 @@ def test_random_actions_stay_physical(task):
 
 
 @pytest.mark.mjx_replay
-def test_divergence_is_detected_and_reset():
+@pytest.mark.parametrize("impl", REPLAYED)
+def test_divergence_is_detected_and_reset(impl):
     for task in ("FetchPush", "FetchReach"):
-        env = fetch_env(task)
-        kick = fetch_run(task)["sequences"]["kick"]
+        env = fetch_env(task, impl)
+        kick = fetch_run(task, impl)["sequences"]["kick"]
         assert kick["diverged"][0] == 1.0
         assert np.isfinite(kick["obs"]).all()
         arm = slice(0, env.fm.finger_qpos_adr[0])

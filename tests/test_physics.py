@@ -11,7 +11,7 @@ from envs.fetch import physics
 
 
 def _start(task: str):
-    env = fetch_env(task)
+    env = fetch_env(task, "jax")
     return (env, *control_start(env))
 
 
@@ -51,7 +51,7 @@ def test_weld_jdotv_is_the_c_engines_reference_term():
 
 
 def test_check_model_refuses_what_substep_does_not_cover():
-    env = fetch_env("FetchReach")
+    env = fetch_env("FetchReach", "jax")
     m = env.fm.mj_model
     physics.check_model(m, "jax")
     spec = mujoco.MjSpec.from_string(

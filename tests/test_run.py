@@ -66,7 +66,7 @@ def error_line(capsys, argv):
         (["--out", "/proc/x"], "--out /proc/x cannot be written"),
         (["--out", "/etc/hostname/run"], "cannot be written: /etc/hostname is not a folder"),
         (["--env", "FetchPush", "--set", "env.impl=cuda"], "'impl': must be 'auto' or one of"),
-        (["--env", "FetchSlide", "--set", "env.impl=jax", "--set", "env.puck=cylinder"], "needs impl='warp'"),
+        (["--env", "FetchSlide", "--set", "env.impl=jax", "--set", "env.puck=cylinder"], "needs impl='c' or 'warp'"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(capsys, no_training, argv, message):
@@ -164,7 +164,8 @@ def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
         cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resuming" in resumed.stderr
+    assert "resuming" in resumed.stderr and f"FetchReach physics: {physics}" in resumed.stderr
+    assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
     rows = runlog.read_rows(out)
     assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in range(1, 7) for s in (0, 1)]
     # the resumed run continues exactly where the checkpoint left off
@@ -206,53 +207,43 @@ def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(finished, tm
     assert set(json.loads((out / run.SUMMARY_FILE).read_text())["points"]) == {"ddpg.gamma=0.98", "ddpg.gamma=3e+16"}
 
 
+# FetchReach on each physics the trainer runs on a CPU: MuJoCo C (what "auto" picks here) and MJX-Warp
+PHYSICS = [([], "c", "mujoco-c"), pytest.param(["--set", "env.impl=warp"], "warp", "mjx-warp", marks=pytest.mark.warp)]
+
+
 @pytest.mark.slow
-def test_fetch_reach_end_to_end(tmp_path):
+@pytest.mark.parametrize("overrides, impl, physics", PHYSICS)
+def test_fetch_reach_end_to_end_with_vmapped_seeds(tmp_path, overrides, impl, physics):
+    """The fused epoch under two vmapped seeds (MJX-Warp: one contact pool for 2 x 2 worlds; MuJoCo C: one host
+    callback for them); every output is written and the choice of physics is saved with the run."""
     out = tmp_path / "reach"
     argv = [
-        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2",
+        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
         "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--set", "network.hidden=32", "--out", str(out), "--compile-cache", "off",
+        "--set", "network.hidden=32", *overrides, "--out", str(out), "--compile-cache", "off",
     ]  # fmt: skip
-    # (MJX code generated without LLVM optimisation runs slower than it compiles faster)
     proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in [run.CONFIG_FILE, runlog.JSONL, runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
         assert (out / name).is_file(), name
-    rows = runlog.read_rows(out)
-    assert len(rows) == 1 and 0.0 <= rows[0]["eval/success"] <= 1.0
-    assert rows[0]["train/env_steps"] == 2 * 50
-
-
-@pytest.mark.slow
-@pytest.mark.warp
-def test_fetch_reach_on_warp_with_vmapped_seeds(tmp_path):
-    """MJX-Warp under two vmapped seeds (one contact pool for 2 x 2 worlds); the choice is saved with the run."""
-    out = tmp_path / "reach-warp"
-    argv = [
-        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
-        "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--set", "network.hidden=32", "--set", "env.impl=warp", "--out", str(out), "--compile-cache", "off",
-    ]  # fmt: skip
-    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "FetchReach physics: mjx-warp" in proc.stderr
-    assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == "warp"
-    assert json.loads((out / run.SUMMARY_FILE).read_text())["physics"] == "mjx-warp"
+    assert f"FetchReach physics: {physics}" in proc.stderr
+    assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
+    assert json.loads((out / run.SUMMARY_FILE).read_text())["physics"] == physics
     rows = runlog.read_rows(out)
     assert [r["seed"] for r in rows] == [0, 1] and all(r["train/overflow"] == 0.0 for r in rows)
+    assert all(0.0 <= r["eval/success"] <= 1.0 and r["train/diverged"] == 0.0 for r in rows)
     assert rows[0]["train/env_steps"] == 2 * 50 and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]
 
 
 @pytest.mark.slow
-@pytest.mark.warp
-def test_a_warp_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path):
-    """Checkpoint and resume on MJX-Warp Data: a run killed in its second epoch, resumed, logs what an
+@pytest.mark.parametrize("overrides, impl, physics", PHYSICS)
+def test_a_fetch_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path, overrides, impl, physics):
+    """Checkpoint and resume on each physics' Data: a run killed in its second epoch, resumed, logs what an
     uninterrupted run logs (the physics and the training are deterministic on the CPU)."""
     argv = [
         sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
         "--epochs", "2", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--checkpoint-every", "1", "--set", "network.hidden=16", "--set", "env.impl=warp", "--compile-cache", "off",
+        "--checkpoint-every", "1", "--set", "network.hidden=16", *overrides, "--compile-cache", "off",
     ]  # fmt: skip
     reference = tmp_path / "whole"
     proc = subprocess.run([*argv, "--out", str(reference)], capture_output=True, text=True, cwd=tmp_path, timeout=900)
@@ -269,7 +260,8 @@ def test_a_warp_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path):
     resumed = subprocess.run([*argv, "--out", str(out), "--resume"], capture_output=True, text=True, cwd=tmp_path,
                              timeout=900)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resuming" in resumed.stderr
+    assert "resuming" in resumed.stderr and f"FetchReach physics: {physics}" in resumed.stderr
+    assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
     rows = runlog.read_rows(out)
     assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in (1, 2) for s in (0, 1)]
     assert learning_columns(rows) == learning_columns(runlog.read_rows(reference))

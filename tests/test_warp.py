@@ -35,30 +35,29 @@ def warp_run(task: str):
 
 
 # -- choosing the implementation -------------------------------------------------------------------
-def test_auto_is_jax_on_the_cpu_and_the_choice_is_recorded():
-    assert envs.make("FetchReach").config.impl == "jax"
-    assert envs.make("FetchReach").physics == "mjx-jax"
-    assert envs.resolve("FetchPush", {}) == {"impl": "jax"}
+def test_the_choice_is_recorded_and_sets_the_puck():
     assert envs.resolve("FetchPush", {"impl": "warp", "obj_range": 0.1}) == {"impl": "warp", "obj_range": 0.1}
     assert envs.resolve("PointReach", {"arena": 1.0}) == {"arena": 1.0}
     env = warp_env("FetchSlide")
     assert (env.config.impl, env.config.puck, env.physics) == ("warp", "cylinder", "mjx-warp")
     assert env.fm.mj_model.geom("object0").type == mujoco.mjtGeom.mjGEOM_CYLINDER
-    assert envs.make("FetchSlide").fm.mj_model.geom("object0").type == mujoco.mjtGeom.mjGEOM_MESH
-    assert not env.shards_over_devices and envs.make("FetchSlide").shards_over_devices
+    jax_env = envs.make("FetchSlide", impl="jax")
+    assert (jax_env.config.puck, jax_env.physics) == ("prism", "mjx-jax")
+    assert jax_env.fm.mj_model.geom("object0").type == mujoco.mjtGeom.mjGEOM_MESH
+    assert not env.shards_over_devices and jax_env.shards_over_devices
 
 
 def test_bad_choices_are_clear_errors(monkeypatch):
     with pytest.raises(ConfigError, match="'impl'.*one of"):
         envs.make("FetchPush", impl="cuda")
-    with pytest.raises(ConfigError, match="'puck'.*needs impl='warp'"):
+    with pytest.raises(ConfigError, match="'puck'.*needs impl='c' or 'warp'"):
         envs.make("FetchSlide", impl="jax", puck="cylinder")
     with pytest.raises(ConfigError, match="'worlds'"):
         envs.make("FetchPush", worlds=0)
     monkeypatch.setattr(physics, "warp_available", lambda: False)
     with pytest.raises(ConfigError, match=r"warp-lang.*pip install -e '\.\[warp\]'"):
         envs.make("FetchPush", impl="warp")
-    assert envs.make("FetchPush", impl="auto").config.impl == "jax"
+    assert envs.make("FetchPush", impl="auto").config.impl == "c"  # on the CPU
 
 
 # -- the engine -----------------------------------------------------------------------------------

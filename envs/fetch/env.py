@@ -240,7 +240,7 @@ class FetchEnv(GoalEnv):
         require(
             not (impl == "jax" and puck == "cylinder"),
             "puck",
-            "'cylinder' needs impl='warp' (MJX-JAX has no cylinder-box collision); use puck='prism'",
+            "'cylinder' needs impl='c' or 'warp' (MJX-JAX has no cylinder-box collision); use puck='prism'",
         )
         config = dataclasses.replace(config, impl=impl, puck=puck)
         self.name = name

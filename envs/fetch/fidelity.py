@@ -193,17 +193,28 @@ def replay_c(
     """
     mujoco.mj_forward(m, d)
     path = [d.site_xpos[grip_site].copy()]
-    for a in np.clip(actions, -1.0, 1.0):
-        if len(finger_act):
-            d.ctrl[finger_act] = d.qpos[finger_qpos_adr] + (0.0 if block_gripper else a[3])
-        d.mocap_pos[0] = d.xpos[gripper_body] + a[:3] * MAX_POS_DELTA
-        d.mocap_quat[0] = d.xquat[gripper_body] + np.asarray(GRIPPER_QUAT)
+    for a in actions:
+        set_controls(d, a, gripper_body, finger_act, finger_qpos_adr, block_gripper)
         mujoco.mj_step(m, d, nstep=n_substeps)
         if block_gripper:
             d.qpos[finger_qpos_adr] = 0.0
             mujoco.mj_forward(m, d)
         path.append(d.site_xpos[grip_site].copy())
     return np.asarray(path)
+
+
+def set_controls(
+    d: mujoco.MjData, action: np.ndarray, gripper_body: int, finger_act: np.ndarray, finger_qpos_adr: np.ndarray,
+    block_gripper: bool,
+) -> None:
+    """The original's controls for ``action`` (clipped to [-1, 1]) in ``d``: the mocap at the gripper body's
+    pose (``d``'s forward pass) moved by ``0.05 * a[:3]``, quaternion ``+ [1, 0, 1, 0]``; finger ``ctrl =
+    qpos + a[3]`` (``+ 0`` when blocked)."""
+    a = np.clip(action, -1.0, 1.0)
+    if len(finger_act):
+        d.ctrl[finger_act] = d.qpos[finger_qpos_adr] + (0.0 if block_gripper else a[3])
+    d.mocap_pos[0] = d.xpos[gripper_body] + a[:3] * MAX_POS_DELTA
+    d.mocap_quat[0] = d.xquat[gripper_body] + np.asarray(GRIPPER_QUAT)
 
 
 def compare(env: FetchEnv, arrays: dict[str, np.ndarray], run: dict) -> dict[str, dict[str, float]]:

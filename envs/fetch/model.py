@@ -2,7 +2,7 @@
 
 Everything here happens once, at env construction, on the CPU with plain
 MuJoCo: load the task MJCF (``assets/``), give the Slide puck the shape the
-physics implementation collides (the original's cylinder on MJX-Warp, a
+physics implementation collides (the original's cylinder on MuJoCo C and MJX-Warp, a
 convex prism mesh on MJX-JAX, which has no cylinder-box collision), apply the
 physics options of the config, look up every id, and replay the original's
 ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get the initial

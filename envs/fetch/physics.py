@@ -117,7 +117,7 @@ def check_model(model: mujoco.MjModel, impl: str) -> None:
         return
     types = [{int(model.geom_type[model.pair_geom1[p]]), int(model.geom_type[model.pair_geom2[p]])} for p in range(model.npair)]
     if {int(mujoco.mjtGeom.mjGEOM_CYLINDER), int(mujoco.mjtGeom.mjGEOM_BOX)} in types:
-        raise ValueError("MJX-JAX has no cylinder-box collision: use the Slide puck prism (puck='prism') or impl='warp'")
+        raise ValueError("MJX-JAX has no cylinder-box collision: use the Slide puck prism (puck='prism') or impl='c' or 'warp'")
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise ValueError("envs.fetch.physics.substep implements the Euler integrator only")
     if model.nsensor:
