@@ -107,10 +107,10 @@ def test_each_run_acts_on_its_own_rows():
 
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
-    """Run folders: FetchReach on MJX-Warp (2 seeds) checkpointed at epoch 1, runs that change the task or the
+    """Run folders: FetchReach on MuJoCo C (2 seeds) checkpointed at epoch 1, runs that change the task or the
     goal range, a PointReach run."""
     base = tmp_path_factory.mktemp("evaluate-inputs")
-    write_run(base / "reach", tiny("FetchReach", seeds=2, env_overrides={"impl": "warp"}), epochs=(1,))
+    write_run(base / "reach", tiny("FetchReach", seeds=2, env_overrides={"impl": "c"}), epochs=(1,))
     write_run(base / "threshold", tiny("FetchReach", env_overrides={"distance_threshold": 0.1}), epochs=(1,))
     box = {"goal_box": [-0.15, 0.0, -0.15, 0.15]}
     write_run(base / "box", tiny("FetchReach", env_overrides=box), epochs=(1,))
@@ -151,7 +151,7 @@ def test_a_run_is_played_on_both_backends(capsys, original_python, folders):
     result = json.loads((folder / evaluate.RESULT_FILE).read_text())
     assert (result["env"], result["epoch"], result["episodes"], result["seed"]) == ("FetchReach", 1, 4, 0)
     assert result["runs"] == ["seed 0", "seed 1"]
-    assert result["mjx"]["physics"] == "mjx-warp"
+    assert result["mjx"]["physics"] == "mujoco-c"
     assert result["gymnasium"]["env_id"] == "FetchReach-v4"
     assert result["gymnasium"]["versions"]["gymnasium_robotics"] == "1.4.2"
     for backend in evaluate.BACKENDS:
