@@ -23,11 +23,11 @@ test-fidelity: install
 test-quick: install reference-venv
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
-# FetchReach on MJX-Warp: on a 2-core CPU the epoch of the CPU default compiles in ~13 s and runs in ~60 s
-# (2 cycles of 20 envs: Warp's CPU kernels cost per call, hardly per env; on MJX-JAX: minutes per epoch), so
-# its 6 epochs take ~6.5 minutes; on a GPU, the full preset.
+# FetchReach with the physics env.impl=auto picks: without a GPU, MuJoCo's C engine and the CPU default
+# (10 epochs of 2 cycles of 20 envs: 80-85 s on 2 shared cores with the compile, eval success 0.95-1.00,
+# experiments/results/bench_run_FetchReach_mujoco-c_cpu-seed*.json); on a CUDA GPU, MJX-Warp and the full preset.
 run: install
-	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
 # A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME
 evaluate: install reference-venv

@@ -1,4 +1,4 @@
-"""Env-step throughput of the MJX Fetch tasks, physics presets, and the original on the CPU.
+"""Env-step throughput of the Fetch tasks on each physics, physics presets, and the original on the CPU.
 
 For each task and batch size: compile time, env steps/s of ``jax.vmap(env.step)``
 scanned over random actions (an env step = one 0.04 s control step) and device
@@ -8,14 +8,17 @@ recommended with the deviations it costs; and the original gymnasium-robotics
 env's steps/s on this machine's CPU cores (one core, all cores), run by
 ``experiments/reference/bench_original.py`` in the side environment.
 
-``--impls warp jax`` times each physics implementation in a process of its own
+``--impls c warp jax`` times each physics implementation in a process of its own
 (one after the other, on the same device) and writes them side by side in
-``bench_envs.json`` under ``"impls"``; ``--impl`` times one in this process.
+``bench_envs.json`` under ``"impls"``, with each one's best steps/s over the
+others'; ``--impl`` times one in this process.
 A task may carry env overrides: ``FetchSlide+puck=prism``.
 
     python -m experiments.bench_envs --out experiments/results --impls warp jax \
         --original-python .venv-ref/bin/python
     python -m experiments.bench_envs --small --out /tmp   # CPU check
+    python -m experiments.bench_envs --out /tmp/cpu --impls c warp jax --batches 1 16 64 256 \
+        --jax-batches 1 16 --presets --original-python .venv-ref/bin/python   # a CPU machine
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from envs.fetch import fidelity
 from experiments.fidelity import parse_overrides
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
-IMPLS = ("warp", "jax")
+IMPLS = ("c", "warp", "jax")
 # Physics presets: overrides of the original's options, measured side by side on FetchPush.
 PRESETS = {
     "default": {},
@@ -279,7 +282,7 @@ def measure(args: argparse.Namespace, tasks: list[str], batches: list[int] | Non
     impl = envs.make("FetchReach", impl=args.impl).config.impl
     if args.profile and impl != "jax":
         raise SystemExit("--profile times MJX-JAX's substep stages; run it with --impl jax")
-    mine = {"physics": f"mjx-{impl}", "n_steps_per_call": n_steps, "tasks": {}, "presets": {}}
+    mine = {"physics": envs.make("FetchReach", impl=impl).physics, "n_steps_per_call": n_steps, "tasks": {}, "presets": {}}
     result.setdefault("impls", {})[args.impl] = mine
 
     def save():
@@ -327,8 +330,10 @@ def add_ratios(result: dict) -> None:
                 "vs_original_all_cores": sps / o["vector_sps"] if o.get("vector_sps") else None,
             }
     for spec, by_impl in ratios.items():
-        if {"warp", "jax"} <= set(by_impl):
-            by_impl["warp_over_jax_best"] = by_impl["warp"]["best_steps_per_s"] / by_impl["jax"]["best_steps_per_s"]
+        for i, a in enumerate(IMPLS):
+            for b in IMPLS[i + 1 :]:
+                if {a, b} <= set(by_impl):
+                    by_impl[f"{a}_over_{b}_best"] = by_impl[a]["best_steps_per_s"] / by_impl[b]["best_steps_per_s"]
     result["ratios"] = ratios
 
 
@@ -348,8 +353,10 @@ def print_table(result: dict, path: Path) -> None:
         if isinstance(o, dict) and "single_core_sps" in o:
             print(f"{name:<20} original: 1 core {o['single_core_sps']:.0f} sps, all cores {o.get('vector_sps') or float('nan'):.0f} sps")
     for spec, by_impl in result.get("ratios", {}).items():
-        if "warp_over_jax_best" in by_impl:
-            print(f"{spec:<24} warp / jax best: x{by_impl['warp_over_jax_best']:.1f}")
+        for key, ratio in by_impl.items():
+            if key.endswith("_best"):
+                a, _, b = key[: -len("_best")].partition("_over_")
+                print(f"{spec:<24} {a} / {b} best: x{ratio:.1f}")
 
 
 if __name__ == "__main__":

@@ -209,7 +209,7 @@ def test_a_fixed_base_drops_the_slides_and_the_floor_support():
 # drifted 7-12 mm here; with it the MJX env's free-space paths stay within 1.5 mm. MuJoCo C: the bound of
 # the same MJCF stepped in float64 (test_free_space_model_follows_the_original; MJX-Warp's is 0.25 mm).
 FREE_SPACE_BOUND = {"jax": 5e-3, "c": 1e-4}
-# MuJoCo C with the state rounded to float32 between control steps, against it in float64: 0.2-0.4 um here
+# MuJoCo C with the state rounded to float32 between control steps, against it in float64: 0.17-0.40 um here
 FLOAT32_STATE_BOUND = 2e-6
 
 
