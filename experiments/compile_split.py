@@ -46,7 +46,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--exp", default="E0", help="preset (default E0)")
     p.add_argument("--env", default="FetchPush", help="task (default FetchPush)")
-    p.add_argument("--impl", default="auto", choices=("auto", "jax", "warp"), help="physics (env.impl; default auto)")
+    p.add_argument("--impl", default="auto", choices=("auto", "c", "jax", "warp"), help="physics (env.impl; default auto)")
     p.add_argument("--out", type=Path, required=True, help="folder for the JSON")
     args = p.parse_args()
     data = cfg.set_key(cfg.load_preset(args.exp), "env", args.env)

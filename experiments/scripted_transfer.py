@@ -146,7 +146,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for the JSON")
     p.add_argument("--tasks", nargs="+", choices=list(CONTROLLERS), default=list(CONTROLLERS))
     p.add_argument("--episodes", type=int, default=200, help="episodes per task on each side (default 200)")
-    p.add_argument("--impl", default="warp", choices=("jax", "warp"), help="MJX physics (default warp)")
+    p.add_argument("--impl", default="warp", choices=("c", "jax", "warp"), help="physics (default warp)")
     p.add_argument("--original-python", default=evaluate.DEFAULT_ORIGINAL_PYTHON)
     p.add_argument("--workers", type=int, default=2, help="processes stepping the original (default 2)")
     args = p.parse_args()

@@ -129,7 +129,7 @@ def check_model(model: mujoco.MjModel, impl: str) -> None:
 def place(model: mujoco.MjModel, data: mujoco.MjData, impl: str, worlds: int) -> tuple[mjx.Model | Engine, mjx.Data]:
     """``model`` and ``data`` on the default device for ``impl``.
 
-    MuJoCo C: an ``c_engine.Engine`` of ``model`` and ``c_engine.put_data``'s ``mjx.Data``.
+    MuJoCo C: a ``c_engine.Engine`` of ``model`` and ``c_engine.put_data``'s ``mjx.Data``.
     MJX-Warp: the contact pool holds ``bounds(model).contacts`` per world for
     ``worlds`` worlds stepped in one call (every vmapped axis multiplied), the
     constraint arrays ``bounds(model).rows`` per world, and only lossy overflows
