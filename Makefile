@@ -23,11 +23,10 @@ test-fidelity: install
 test-quick: install reference-venv
 	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
 
-# FetchReach on MJX-Warp: on a CPU the small CPU default (experiments/presets/cpu.json: few rollout calls of
-# many envs, since Warp's CPU kernels cost per call, hardly per env; MJX-JAX compiles far slower there);
-# on a GPU, the full preset.
+# FetchReach with the physics env.impl=auto picks: without a GPU, MuJoCo's C engine and the small CPU default
+# (experiments/presets/cpu.json; its wall clock: docs/BENCHMARKS.md); on a CUDA GPU, MJX-Warp and the full preset.
 run: install
-	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --set env.impl=warp --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
 # A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME
 evaluate: install reference-venv

@@ -328,6 +328,24 @@ def train_profile(ctx: Context) -> str:
     return tabled(ctx, header, rows, no_train_rows("profile", "bash experiments/gpu_benchmarks.sh OUT profile"))
 
 
+def whole_runs(ctx: Context) -> str:
+    """Whole ``phes_jax.run`` commands timed from start to exit, compile included (``experiments.bench_run``)."""
+    rows = []
+    for r in ctx.records("bench_run_*.json"):
+        d, summary = r.data, r.data["summary"]
+        c, final = d["config"], summary["final"]["eval/success"]
+        reach = summary["first_reaching_0.9"]["eval/success"]["epoch"]
+        rows.append((r, [
+            summary["device"], summary["physics"], c["env"], f"{c['num_envs']} x {c['seeds']}",
+            f"{c['epochs']} x {c['cycles_per_epoch']} x {c['updates_per_cycle']}", num(summary["env_steps_per_seed"]),
+            num(d["wall_s"]), num(summary["compile_s"], 1), num(final["mean"], 2), "-" if reach is None else str(reach),
+            num(summary["sps_median"]), f"{d['cpu_count']} ({span(d['load_average_1_5_15_before'][:1], 1)})",
+        ]))  # fmt: skip
+    header = ["device", "physics", "task", "envs x seeds", "epochs x cycles x updates", "env steps per seed",
+              "wall s", "compile s", "final eval success", "first 90% epoch", "env steps/s", "cores (load before)"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("bench_run_*.json", "python -m experiments.bench_run"))
+
+
 # ---------------------------------------------------------------- replay, agent, compile, scaling
 
 
@@ -552,7 +570,7 @@ def headline(ctx: Context) -> str:
     rows: list[tuple[Record, list[str]]] = []
     best: dict[tuple, tuple[float, int, Record]] = {}
     for r, physics, spec, timings in env_entries(ctx, "tasks"):
-        for t in timings if spec == "FetchPush" else []:
+        for t in timings if spec == "FetchPush" and r.device != "cpu" else []:  # the CPU's: in BENCHMARKS.md
             key = (r.device, physics, r.model)
             if key not in best or t["steps_per_s"] > best[key][0]:
                 best[key] = (t["steps_per_s"], t["batch"], r)
@@ -570,6 +588,16 @@ def headline(ctx: Context) -> str:
         figure = f"{num(t['wall_s_without_compile'])} s of training + {num(t['compile_s'])} s compile"
         rows.append((r, ["E0 learns FetchPush to 90% eval success, one seed", f"{figure} ({t['num_envs']} envs)",
                          device, physics]))  # fmt: skip
+    by_physics: dict[tuple[str, str], list[Record]] = {}
+    for r in ctx.records("bench_run_FetchReach_*.json"):
+        cpu = cfg.load_preset(cfg.CPU_PRESET)
+        if all(cpu[k] == v for k, v in r.data["config"].items() if k in cpu) and r.data["summary"]["device"] == "cpu":
+            by_physics.setdefault((f"{r.data['cpu_count']} CPU cores", r.data["summary"]["physics"]), []).append(r)
+    for (device, physics), found in by_physics.items():
+        wall = [r.data["wall_s"] for r in found]
+        final = [r.data["summary"]["final"]["eval/success"]["mean"] for r in found]
+        figure = f"{span(wall, 0)} s, compile included; final eval success {span(final, 2)} ({len(found)} seeds)"
+        rows.append((found[0], ["`make run` without a GPU: E0 on FetchReach, the CPU default", figure, device, physics]))
     wanted = (1_000_000, 4096, cfg.load_preset("E1")["replay"]["tree_branching"], "sample+update")
     for r in ctx.records("bench_replay*.json"):
         for t in r.data["targets"]:
@@ -638,6 +666,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "train-seeds": train_seeds,
     "train-to90": train_to90,
     "train-profile": train_profile,
+    "whole-runs": whole_runs,
     "replay": replay_costs,
     "agent": agent_costs,
     "compile": compile_split,

@@ -280,7 +280,7 @@ def repository_texts():
 
 # development-process words; pytest's "per session" / "test session" (fixture scope) is allowed
 PROCESS = re.compile(
-    r"\bissues? #?\d+|\bsessions?\b|\bdevice (?:calls?|commands?|starts?|tools?|machines?)\b|\bcalls? [1-9]\b"
+    r"\bissues? #?\d+|\b(?:the|an|this|that) issue\b|\bissue.s\b|\bsessions?\b|\bdevice (?:calls?|commands?|starts?|tools?|machines?)\b|\bcalls? [1-9]\b"
     r"|\bcarry (?:\.gpu|limit|as shown)",
     re.IGNORECASE,
 )
