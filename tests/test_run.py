@@ -242,7 +242,7 @@ def test_fetch_reach_end_to_end_with_vmapped_seeds(tmp_path, overrides, impl, ph
         "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
         "--set", "network.hidden=32", *overrides, "--out", str(out), "--compile-cache", "off",
     ]  # fmt: skip
-    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=900)
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in [run.CONFIG_FILE, runlog.JSONL, runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
         assert (out / name).is_file(), name
@@ -259,17 +259,21 @@ def test_fetch_reach_end_to_end_with_vmapped_seeds(tmp_path, overrides, impl, ph
 @pytest.mark.parametrize("overrides, impl, physics", PHYSICS)
 def test_a_fetch_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path, overrides, impl, physics):
     """Checkpoint and resume on each physics' Data: a run killed in its second epoch, resumed, logs what an
-    uninterrupted run logs (the physics and the training are deterministic on the CPU)."""
+    uninterrupted run logs (the physics and the training are deterministic on the CPU). The three processes share
+    a compile cache, as runs of phes_jax.run do by default."""
     argv = [
         sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
         "--epochs", "2", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--checkpoint-every", "1", "--set", "network.hidden=16", *overrides, "--compile-cache", "off",
+        "--checkpoint-every", "1", "--set", "network.hidden=16", *overrides,
+        "--compile-cache", str(tmp_path / "xla"),
     ]  # fmt: skip
     reference = tmp_path / "whole"
-    proc = subprocess.run([*argv, "--out", str(reference)], capture_output=True, text=True, cwd=tmp_path, timeout=900)
+    proc = subprocess.run([*argv, "--out", str(reference)], capture_output=True, text=True, cwd=tmp_path,
+                          env=FAST_ENV, timeout=900)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp_path / "killed"
-    proc = subprocess.Popen([*argv, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    proc = subprocess.Popen([*argv, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            cwd=tmp_path, env=FAST_ENV)  # fmt: skip
     deadline = time.time() + 600
     while not saved_epochs(out / "checkpoints") and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
@@ -278,7 +282,7 @@ def test_a_fetch_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path, overri
     assert proc.returncode == -signal.SIGKILL, "the kill should land in the second epoch, before the run ends"
     assert saved_epochs(out / "checkpoints") == [1] and {r["epoch"] for r in runlog.read_rows(out)} == {1}
     resumed = subprocess.run([*argv, "--out", str(out), "--resume"], capture_output=True, text=True, cwd=tmp_path,
-                             timeout=900)  # fmt: skip
+                             env=FAST_ENV, timeout=900)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resuming" in resumed.stderr and f"FetchReach physics: {physics}" in resumed.stderr
     assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
