@@ -14,6 +14,8 @@ import functools  # noqa: E402
 import pytest  # noqa: E402
 
 FETCH_TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
+# Cheaper XLA:CPU code generation for training subprocesses: compiling dominates these short runs.
+FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
 
 
 @functools.lru_cache(maxsize=None)

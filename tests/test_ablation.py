@@ -2,7 +2,6 @@
 
 import itertools
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -23,10 +22,9 @@ from phes_jax import config as cfg
 from phes_jax import report, run, runlog, train
 from phes_jax.replay import storage as storage_lib
 from phes_jax.types import Episodes
-from tests.conftest import write_results
+from tests.conftest import FAST_ENV, write_results
 
 MAIN_TASKS = ("FetchPush", "FetchSlide", "FetchPickAndPlace")
-FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
 TINY = {
     "num_envs": 4, "epochs": 2, "cycles_per_epoch": 2, "updates_per_cycle": 5, "batch_size": 32,
     "eval_episodes": 6, "replay.capacity": 2000, "checkpoint_every": 1, "network.hidden": 16,

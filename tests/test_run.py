@@ -1,7 +1,6 @@
 """The ``phes_jax.run`` command: bad input exits 2 before compiling; a run writes every output and resumes."""
 
 import json
-import os
 import re
 import signal
 import subprocess
@@ -14,6 +13,7 @@ import pytest
 from phes_jax import config as cfg
 from phes_jax import report, run, runlog
 from phes_jax.checkpoint import saved_epochs
+from tests.conftest import FAST_ENV
 
 # A tiny E0 on PointReach whose epochs each take a noticeable moment (so a kill lands mid-run).
 TINY = [
@@ -21,10 +21,6 @@ TINY = [
     "--cycles", "5", "--updates", "100", "--batch-size", "64", "--eval-episodes", "10", "--checkpoint-every", "2",
     "--set", "network.hidden=32", "--set", "network.layers=1",
 ]  # fmt: skip
-
-
-# Cheaper XLA:CPU code generation for the training subprocesses: compiling dominates these runs.
-FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
 
 
 @pytest.fixture
