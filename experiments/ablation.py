@@ -37,7 +37,12 @@ from its checkpoint in the next ``--budget`` run on the same run folders. It
 prints the plan, each run's measured minutes against its estimate (flagged when
 they differ by more than a fifth, as are done pairs trained on the profile's
 card), and what is still owed, with the minutes of each; with ``--dry-run`` the
-plan only.
+plan only. Every run also gets the minutes left as ``phes_jax.run
+--time-limit`` (less a minute kept for playing it on the original envs), so a
+wrong estimate pauses a pair instead of overrunning the budget. With
+``--cost-profile none`` there is no estimate: the owed pairs run in the same
+order while the minutes last, the first that runs out of time pauses after
+its last whole epoch, and the rest wait for the next budget.
 
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
@@ -86,6 +91,12 @@ ORDER_KEYS = {"tasks", "experiments"}
 ESTIMATE_TOLERANCE = 0.2
 CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings"}
 TODO, RESUME, DONE, STALE = "todo", "resume", "done", "stale"
+# --cost-profile none: --budget without a cost model
+NO_PROFILE = "none"
+# what --budget keeps back, after a pair's training, for playing it on the original envs (100 episodes of 5 seeds
+# took under a minute on the CPU of a GPU host), and the least time left in which it starts another pair
+TRANSFER_RESERVE_S = 60.0
+MIN_EPOCH_S = 60.0
 
 
 def baselines_schedule(workers: int) -> dict[str, int]:
@@ -475,13 +486,16 @@ def execute(
     transfer: Transfer | None,
     python: str = sys.executable,
     stop_after: int | None = None,
+    time_limit: float | None = None,
 ) -> Outcome:
-    """Runs one job (``stop_after``: at most that many epochs of it, then a checkpoint), and once it has trained
-    its last epoch copies its results and, for an attention network, its attention weights, then plays its
-    policies on the original envs (``transfer``, for the jobs that ``transfers``; None: not)."""
+    """Runs one job (``stop_after``: at most that many epochs of it; ``time_limit``: the epochs that end within
+    that many seconds; then a checkpoint), and once it has trained its last epoch copies its results and, for an
+    attention network, its attention weights, then plays its policies on the original envs (``transfer``, for the
+    jobs that ``transfers``; None: not)."""
     out = job.folder(runs_dir)
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
     command += ["--stop-after", str(stop_after)] if stop_after is not None else []
+    command += ["--time-limit", f"{time_limit:.0f}"] if time_limit is not None else []
     print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
     started = time.perf_counter()
     status = subprocess.run(command).returncode
@@ -620,56 +634,82 @@ def run_budget(
     args: argparse.Namespace,
     transfer: Transfer | None,
 ) -> int:
-    """``--budget``: the owed pairs, in the grid's order, that fit the minutes by the cost model (see ``main``)."""
+    """``--budget``: the owed pairs, in the grid's order, that fit the minutes by the cost model, or without one
+    (``--cost-profile none``) as many as the minutes last (see ``main``)."""
     runs_dir, results_dir = Path(args.runs_dir), Path(args.results_dir)
-    try:
-        profile = cost.load_profile(Path(args.cost_profile))
-    except cost.CostError as e:
-        print(f"{PROG}: error: --budget needs the cost model's profile: {e}", file=sys.stderr)
-        return 2
+    started = time.monotonic()
+    profile = None
+    if args.cost_profile != NO_PROFILE:
+        try:
+            profile = cost.load_profile(Path(args.cost_profile))
+        except cost.CostError as e:
+            print(f"{PROG}: error: --budget needs the cost model's profile: {e} (or --cost-profile {NO_PROFILE}: "
+                  "the owed pairs in order while the minutes last)", file=sys.stderr)  # fmt: skip
+            return 2
     where = {(j.task, j.name): w for j, (w, _) in zip(selected, states)}
     owed, unestimated = [], []
     for job in ordered(grid, selected):
         if where[job.task, job.name] not in (TODO, RESUME):
             continue
         config = resolve(job)
-        try:
-            timing = cost.compile_seconds(profile, job.exp), cost.epoch_seconds(profile, job.exp, config)
-        except cost.CostError as e:
-            unestimated.append(f"{job.task} {job.name} (no estimate: {e})")
-            continue
+        timing = (0.0, 0.0)
+        if profile is not None:
+            try:
+                timing = cost.compile_seconds(profile, job.exp), cost.epoch_seconds(profile, job.exp, config)
+            except cost.CostError as e:
+                unestimated.append(f"{job.task} {job.name} (no estimate: {e})")
+                continue
         done = (latest_epoch(job.folder(runs_dir) / runfolder.CHECKPOINTS) or 0) if where[job.task, job.name] == RESUME else 0
         owed.append((job, done, config.epochs, *timing))
     shares = budget_shares(owed, args.budget)
-    print(f"{PROG}: budget {args.budget:g} GPU min ({profile.path.name}, {profile.device}):")
+    source = "no cost model: the owed pairs in order while the minutes last" if profile is None else (
+        f"{profile.path.name}, {profile.device}")
+    print(f"{PROG}: budget {args.budget:g} GPU min ({source}):")
     for share in shares:
         plan = (
-            f"epochs {share.done + 1}-{share.done + share.epochs} of {share.total}, {share.minutes:.1f} min"
+            f"epochs {share.done + 1}-{share.done + share.epochs} of {share.total}"
+            + (f", {share.minutes:.1f} min" if profile is not None else " (no estimate)")
             if share.epochs else "results to collect" if share.runs else "waits (no epoch fits)"
         )
-        print(f"  {share.job.task:<18} {share.job.name:<15} {plan}; then owed {share.owed:.1f} min")
-    print("\n".join(check_estimates([j for j in selected if where[j.task, j.name] == DONE], results_dir, profile)))
+        print(f"  {share.job.task:<18} {share.job.name:<15} {plan}"
+              + (f"; then owed {share.owed:.1f} min" if profile is not None else ""))  # fmt: skip
+    if profile is not None:
+        print("\n".join(check_estimates([j for j in selected if where[j.task, j.name] == DONE], results_dir, profile)))
     if args.dry_run:
         return 0
-    failed, ran = [], []
+    failed, ran, paused = [], [], []
     for share in shares:
         if not share.runs:
             continue
         job = share.job
+        reserve = TRANSFER_RESERVE_S if transfer is not None and transfers(job) else 0.0
+        left = args.budget * 60.0 - (time.monotonic() - started) - reserve
+        if share.done < share.total and (paused or left < MIN_EPOCH_S):
+            paused.append(share)
+            continue
         stop = share.epochs if share.done + share.epochs < share.total else None
         outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.name] == RESUME,
-                          transfer=transfer, stop_after=stop)  # fmt: skip
+                          transfer=transfer, stop_after=stop, time_limit=left if share.done < share.total else None)  # fmt: skip
         measured = outcome.train_s / 60.0
-        note = off_estimate(measured, share.minutes) if share.epochs else ""
-        ran.append(f"  {job.task:<18} {job.name:<15} {share.epochs} epoch(s): {measured:.1f} min measured, "
-                   f"{share.minutes:.1f} estimated" + (f"; {note}" if note else "")
-                   + ("" if outcome.finished else f"; paused after epoch {epochs_logged(job.folder(runs_dir))}"))
+        note = off_estimate(measured, share.minutes) if share.epochs and profile is not None else ""
+        estimate = f", {share.minutes:.1f} estimated" if profile is not None else ""
+        trained = epochs_logged(job.folder(runs_dir))
+        ran.append(f"  {job.task:<18} {job.name:<15} {trained - share.done} epoch(s): {measured:.1f} min measured"
+                   + estimate + (f"; {note}" if note else "")
+                   + ("" if outcome.finished else f"; paused after epoch {trained}"))  # fmt: skip
         if outcome.status != 0:
             failed.append(f"{job.task} {job.name} (exit status {outcome.status})")
+        elif not outcome.finished and profile is None:
+            paused.append(share)
     print(f"{PROG}: ran:" + ("\n" + "\n".join(ran) if ran else " nothing"))
-    still = [s for s in shares if s.owed > 0]
-    print(f"{PROG}: still owed: {sum(s.owed for s in still):.1f} GPU min" + "".join(
-        f"\n  {s.job.task:<18} {s.job.name:<15} {s.owed:.1f} min" for s in still))
+    if profile is None:
+        print(f"{PROG}: still owed (no estimate):" + "".join(
+            f"\n  {s.job.task:<18} {s.job.name:<15} after epoch {epochs_logged(s.job.folder(runs_dir))} of {s.total}"
+            for s in paused))  # fmt: skip
+    else:
+        still = [s for s in shares if s.owed > 0]
+        print(f"{PROG}: still owed: {sum(s.owed for s in still):.1f} GPU min" + "".join(
+            f"\n  {s.job.task:<18} {s.job.name:<15} {s.owed:.1f} min" for s in still))
     for line in unestimated + [f"{j.task} {j.name} (stale)" for j in selected if where[j.task, j.name] == STALE]:
         print(f"{PROG}: not run: {line}")
     if failed:
@@ -724,7 +764,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--cost-profile",
         default=str(cost.profile_path(cost.DEFAULT_CARD)),
         help="the bench_train profile record the GPU minutes are estimated from (default: the committed "
-        f"{cost.DEFAULT_CARD} one, {cost.profile_path(cost.DEFAULT_CARD).relative_to(ROOT)})",
+        f"{cost.DEFAULT_CARD} one, {cost.profile_path(cost.DEFAULT_CARD).relative_to(ROOT)}); '{NO_PROFILE}': "
+        "--budget runs the owed pairs in order while the minutes last, with no estimate",
     )
     return p
 

@@ -1,7 +1,8 @@
 """``python -m phes_jax.run``: train one experiment on one task; every output in one folder.
 
     python -m phes_jax.run --exp E0|E1|E2|E3|baselines --env FetchPush --num-envs 256 \\
-        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--sweep replay.alpha=0.4,0.6 ...] \\
+        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--stop-after N] [--time-limit SECONDS] \\
+        [--sweep replay.alpha=0.4,0.6 ...] \\
         [--devices all|N] [--coordinator HOST:PORT --num-processes N --process-id I]
 
 The config is the experiment's preset (``experiments/presets/<exp>.json``),
@@ -206,6 +207,15 @@ def build_parser() -> argparse.ArgumentParser:
         "run (default: every epoch)",
     )
     p.add_argument(
+        "--time-limit",
+        type=number(float, 1),
+        default=None,
+        metavar="SECONDS",
+        help="stop after the last epoch that ends within SECONDS of the command's start by the slowest epoch so "
+        "far (the first epoch always runs), checkpoint, and exit (status 0); --resume continues the run "
+        "(default: no limit)",
+    )
+    p.add_argument(
         "--dry-run",
         action="store_true",
         help="check everything, print the resolved config and the memory it needs, then exit without training",
@@ -342,6 +352,8 @@ class Plan:
       memory: ``train.state_bytes`` of the run.
       progress: counts cycles for the progress bar (``--progress cycle``), or None: the bar counts epochs.
       last_epoch: the epoch this invocation stops after (``--stop-after``; ``config.epochs`` without it).
+      deadline: ``time.monotonic()`` by which the last epoch of this invocation is to end (``--time-limit``), or
+        None: no limit.
     """
 
     config: cfg.Config
@@ -351,6 +363,7 @@ class Plan:
     memory: dict[str, int]
     progress: CycleProgress | None
     last_epoch: int
+    deadline: float | None = None
 
 
 def _on_cpu() -> bool:
@@ -434,6 +447,7 @@ def prepare(args: argparse.Namespace) -> Plan:
     Raises:
       ValueError: (``ConfigError`` and the stages' own config errors) the first bad input.
     """
+    deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
     out = Path(args.out) if args.out else None
     saved_path = out / CONFIG_FILE if out else None
     saved = json.loads(saved_path.read_text()) if saved_path and saved_path.is_file() else None
@@ -472,7 +486,7 @@ def prepare(args: argparse.Namespace) -> Plan:
         )
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
     last_epoch = config.epochs if args.stop_after is None else min(config.epochs, (resume_from or 0) + args.stop_after)
-    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch)
+    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline)
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -510,6 +524,17 @@ def _first_problem(metrics: dict[str, np.ndarray], plan: Plan, epoch: int) -> st
             }.get(key, f"{key} = {values[r]}")
             return f"epoch {epoch}: {what} ({where})"
     return None
+
+
+def _out_of_time(deadline: float | None, epoch_s: float) -> bool:
+    """Whether another epoch of ``epoch_s`` seconds would end after ``deadline`` (``time.monotonic()``; None: never).
+
+    In a multi-process run process 0 decides for all, so that every process stops after the same epoch.
+    """
+    if deadline is None:
+        return False
+    late = np.asarray(time.monotonic() + epoch_s > deadline)
+    return bool(multihost_utils.broadcast_one_to_all(late)) if jax.process_count() > 1 else bool(late)
 
 
 def _write_reports(plan: Plan, extra: dict[str, Any]) -> dict[str, Any]:
@@ -588,12 +613,13 @@ def execute(plan: Plan) -> int:
     )
     if plan.progress is not None:
         plan.progress.bar = bar
-    status = 0
+    status, trained, slowest = 0, start, 0.0
     for epoch in range(start + 1, plan.last_epoch + 1):
         t = time.perf_counter()
         state, metrics = compiled(state)
         metrics = jax.device_get(metrics)
         epoch_s = time.perf_counter() - t
+        slowest = max(slowest, epoch_s)
         problem = _first_problem(metrics, plan, epoch)
         if problem:
             bar.close()
@@ -614,7 +640,9 @@ def execute(plan: Plan) -> int:
         }
         for p, log in enumerate(logs.values()):
             log.append(_rows(metrics, epoch, p, config.seeds, timing))
-        if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch:
+        trained = epoch
+        out_of_time = epoch < plan.last_epoch and _out_of_time(plan.deadline, slowest)
+        if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch or out_of_time:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
             if primary:
@@ -624,14 +652,17 @@ def execute(plan: Plan) -> int:
             bar.update(1)
         else:
             plan.progress.advance(epoch * cycles)
+        if out_of_time:
+            break
     bar.close()
     for log in logs.values():
         log.close()
     checkpoints.close()
-    if status == 0 and plan.last_epoch < config.epochs:
+    if status == 0 and trained < config.epochs:
         if primary:
+            why = "--stop-after" if trained == plan.last_epoch else "--time-limit"
             print(
-                f"{PROG}: stopped after epoch {plan.last_epoch} of {config.epochs} (--stop-after); continue with "
+                f"{PROG}: stopped after epoch {trained} of {config.epochs} ({why}); continue with "
                 f"--out {plan.out} --resume",
                 file=sys.stderr,
             )
