@@ -30,26 +30,26 @@ from phes_jax import run
 MAKE_RUN = ["--exp", "E0", "--env", "FetchReach"]
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="folder for the JSON")
-    p.add_argument("--tag", default="cpu", help="suffix of the file name (the machine)")
-    p.add_argument("args", nargs="*", help="phes_jax.run arguments after --, default: make run's")
-    args = p.parse_args(argv)
-    run_args = args.args or MAKE_RUN
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "phes_jax.run", *run_args, "--out", str(folder), "--compile-cache", "off"]
-        load_before = os.getloadavg()
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode:
-            raise SystemExit(f"phes_jax.run failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-        summary = json.loads((folder / run.SUMMARY_FILE).read_text())
-        config = json.loads((folder / run.CONFIG_FILE).read_text())
-    env = config["env"]
-    result = {
+def timed_run(run_args: list[str], folder: Path) -> dict:
+    """Runs ``phes_jax.run RUN_ARGS --out FOLDER`` in a fresh process with the compilation cache off.
+
+    Returns:
+      The record: the command, its wall clock (process start to exit, compile included), the CPU count, the load
+      average before and after, the run's compile and final-success lines, its config's schedule and its summary.
+
+    Raises:
+      SystemExit: the run failed (with the end of its stderr).
+    """
+    cmd = [sys.executable, "-m", "phes_jax.run", *run_args, "--out", str(folder), "--compile-cache", "off"]
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        raise SystemExit(f"phes_jax.run failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    summary = json.loads((folder / run.SUMMARY_FILE).read_text())
+    config = json.loads((folder / run.CONFIG_FILE).read_text())
+    return {
         "command": ["python", "-m", "phes_jax.run", *run_args],
         "wall_s": wall,
         "cpu_count": os.cpu_count(),
@@ -61,6 +61,17 @@ def main(argv: list[str] | None = None) -> None:
                                           "batch_size", "eval_episodes", "env_overrides")},  # fmt: skip
         "summary": summary,
     }
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="folder for the JSON")
+    p.add_argument("--tag", default="cpu", help="suffix of the file name (the machine)")
+    p.add_argument("args", nargs="*", help="phes_jax.run arguments after --, default: make run's")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = timed_run(args.args or MAKE_RUN, Path(tmp) / "run")
+    env, summary, wall = result["config"]["env"], result["summary"], result["wall_s"]
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"bench_run_{env}_{summary['physics']}_{args.tag}.json"
     path.write_text(json.dumps(result, indent=2))

@@ -1,7 +1,7 @@
 """``python -m phes_jax.run``: train one experiment on one task; every output in one folder.
 
     python -m phes_jax.run --exp E0|E1|E2|E3|baselines --env FetchPush --num-envs 256 \\
-        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--stop-after N] [--time-limit SECONDS] \\
+        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--stop-after N] [--time-limit SECONDS] [--until-success X] \\
         [--sweep replay.alpha=0.4,0.6 ...] \\
         [--devices all|N] [--coordinator HOST:PORT --num-processes N --process-id I]
 
@@ -207,6 +207,14 @@ def build_parser() -> argparse.ArgumentParser:
         "run (default: every epoch)",
     )
     p.add_argument(
+        "--until-success",
+        type=number(float, 0),
+        default=None,
+        metavar="X",
+        help="end the run (checkpoint, reports) after the first epoch whose eval success, the mean over the runs, "
+        "is at least X; config.epochs stays the most it trains (default: train every epoch)",
+    )
+    p.add_argument(
         "--time-limit",
         type=number(float, 1),
         default=None,
@@ -354,6 +362,7 @@ class Plan:
       last_epoch: the epoch this invocation stops after (``--stop-after``; ``config.epochs`` without it).
       deadline: ``time.monotonic()`` by which the last epoch of this invocation is to end (``--time-limit``), or
         None: no limit.
+      until_success: the eval success after which the run ends (``--until-success``), or None.
     """
 
     config: cfg.Config
@@ -364,6 +373,7 @@ class Plan:
     progress: CycleProgress | None
     last_epoch: int
     deadline: float | None = None
+    until_success: float | None = None
 
 
 def _on_cpu() -> bool:
@@ -486,7 +496,7 @@ def prepare(args: argparse.Namespace) -> Plan:
         )
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
     last_epoch = config.epochs if args.stop_after is None else min(config.epochs, (resume_from or 0) + args.stop_after)
-    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline)
+    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline, args.until_success)
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -613,7 +623,7 @@ def execute(plan: Plan) -> int:
     )
     if plan.progress is not None:
         plan.progress.bar = bar
-    status, trained, slowest = 0, start, 0.0
+    status, trained, slowest, reached = 0, start, 0.0, False
     for epoch in range(start + 1, plan.last_epoch + 1):
         t = time.perf_counter()
         state, metrics = compiled(state)
@@ -641,24 +651,28 @@ def execute(plan: Plan) -> int:
         for p, log in enumerate(logs.values()):
             log.append(_rows(metrics, epoch, p, config.seeds, timing))
         trained = epoch
-        out_of_time = epoch < plan.last_epoch and _out_of_time(plan.deadline, slowest)
-        if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch or out_of_time:
+        success = float(np.mean(metrics[report.SUCCESS]))
+        reached = plan.until_success is not None and success >= plan.until_success
+        out_of_time = epoch < plan.last_epoch and not reached and _out_of_time(plan.deadline, slowest)
+        if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch or out_of_time or reached:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
             last_saved = epoch
             if primary:
                 _write_reports(plan, extra)
-        bar.set_postfix(success=f"{float(np.mean(metrics[report.SUCCESS])):.3f}", sps=f"{timing['time/sps']:.0f}")
+        bar.set_postfix(success=f"{success:.3f}", sps=f"{timing['time/sps']:.0f}")
         if plan.progress is None:
             bar.update(1)
         else:
             plan.progress.advance(epoch * cycles)
-        if out_of_time:
+        if out_of_time or reached:
+            if reached and primary:
+                print(f"{PROG}: eval success {success:.3f} after epoch {epoch} (--until-success)", file=sys.stderr)
             break
     bar.close()
     for log in logs.values():
         log.close()
     checkpoints.close()
-    if status == 0 and trained < config.epochs:
+    if status == 0 and trained < config.epochs and not reached:
         if primary:
             why = "--stop-after" if trained == plan.last_epoch else "--time-limit"
             print(

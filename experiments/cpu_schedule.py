@@ -1,0 +1,185 @@
+"""The CPU schedule sweep: wall clock to 90% eval success of E0 at several schedules, on this machine.
+
+    python -m experiments.cpu_schedule --out experiments/results --task FetchPush \\
+        --points 16x40x256 32x80x256x5 --seeds 0 [--target 0.9] [--time-limit 600]
+
+Each point ``NxUxB[xC]`` is a schedule of the unchanged E0 algorithm (uniform
+HER, future k = 4, the baselines MLP and DDPG, a buffer of 1e6 transitions): N
+envs, U updates of batch B per cycle of N x 50 new transitions, C cycles per
+epoch (default ``--cycles``), ``--eval-episodes`` test episodes after every
+epoch. Every (point, seed) runs as one fresh ``phes_jax.run`` process with the
+compilation cache off (``experiments.bench_run.timed_run``) and
+``--until-success TARGET``, so the process ends after the first epoch whose
+evaluation reaches the target: its wall clock, compile included, is the time
+to the target. A run that has not reached it within ``--time-limit`` seconds
+(or ``--max-env-steps``) records that it did not. Every run is then played
+for ``--transfer-episodes`` episodes on the project's env and on the original
+gymnasium-robotics env (``phes_jax.evaluate``, the side environment
+``--original-python``).
+
+``OUT/cpu_schedule_<task>_<tag>.json`` holds one row per (point, seed) and is
+rewritten after each run; rows of other points and seeds already in the file
+are kept, so a sweep can go on over several invocations. The printed table
+(``table``) is the same one docs/TRAINING.md shows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+from experiments.bench_run import timed_run
+from phes_jax import evaluate, report, run
+from phes_jax.report import markdown_table
+
+EPISODE_STEPS = 50
+CAPACITY = 1_000_000
+
+
+def parse_point(text: str, cycles: int) -> dict[str, int]:
+    """``"NxUxB"`` or ``"NxUxBxC"`` as ``num_envs``, ``updates_per_cycle``, ``batch_size``, ``cycles_per_epoch``.
+
+    Raises:
+      argparse.ArgumentTypeError: not three or four positive integers joined by ``x``.
+    """
+    parts = text.split("x")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (3, 4) or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"a point is NxUxB or NxUxBxC (positive integers), got {text!r}")
+    n, u, b, *c = values
+    return {"num_envs": n, "updates_per_cycle": u, "batch_size": b, "cycles_per_epoch": c[0] if c else cycles}
+
+
+def point_name(point: dict[str, int]) -> str:
+    """The point as ``NxUxBxC``."""
+    keys = ("num_envs", "updates_per_cycle", "batch_size", "cycles_per_epoch")
+    return "x".join(str(point[k]) for k in keys)
+
+
+def ratio(point: dict[str, int]) -> float:
+    """Transitions sampled per new one: ``U * B / (N * 50)``."""
+    return point["updates_per_cycle"] * point["batch_size"] / (point["num_envs"] * EPISODE_STEPS)
+
+
+def run_args(task: str, point: dict[str, int], seed: int, eval_episodes: int, epochs: int) -> list[str]:
+    """The ``phes_jax.run`` arguments of one (point, seed): E0 at that schedule, one seed."""
+    return [
+        "--exp", "E0", "--env", task, "--size", "full", "--seeds", "1", "--seed", str(seed),
+        "--num-envs", str(point["num_envs"]), "--updates", str(point["updates_per_cycle"]),
+        "--batch-size", str(point["batch_size"]), "--cycles", str(point["cycles_per_epoch"]),
+        "--eval-episodes", str(eval_episodes), "--epochs", str(epochs), "--checkpoint-every", str(epochs),
+        "--set", f"replay.capacity={CAPACITY}", "--progress", "epoch",
+    ]  # fmt: skip
+
+
+def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[str, Any]:
+    """Trains one (point, seed) to the target (or the limits), plays it on both envs; returns its row."""
+    steps_per_epoch = point["num_envs"] * EPISODE_STEPS * point["cycles_per_epoch"]
+    epochs = math.ceil(args.max_env_steps / steps_per_epoch)
+    argv = run_args(args.task, point, seed, args.eval_episodes, epochs)
+    argv += ["--until-success", str(args.target), "--time-limit", str(args.time_limit)]
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "run"
+        record = timed_run(argv, folder)
+        transfer_file = folder / evaluate.RESULT_FILE
+        played = subprocess.run(
+            [sys.executable, "-m", "phes_jax.evaluate", str(folder), "--episodes", str(args.transfer_episodes),
+             "--original-python", args.original_python, "--out", str(transfer_file)], capture_output=True, text=True,
+        )  # fmt: skip
+        if played.returncode:
+            raise SystemExit(f"phes_jax.evaluate failed ({played.returncode}):\n{played.stderr[-3000:]}")
+        transfer = json.loads(transfer_file.read_text())
+        curve = [
+            {"epoch": r["epoch"], "env_steps": r["train/env_steps"], "wall_s": r["time/wall_s"], "success": r[report.SUCCESS]}
+            for r in (json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines())
+        ]  # fmt: skip
+    summary = record["summary"]
+    reached = curve[-1]["success"] >= args.target
+    return {
+        "point": point_name(point),
+        **point,
+        "ratio": ratio(point),
+        "seed": seed,
+        "eval_episodes": args.eval_episodes,
+        "target": args.target,
+        "reached": reached,
+        "wall_to_target_s": record["wall_s"] if reached else None,
+        "epoch": curve[-1]["epoch"],
+        "env_steps": curve[-1]["env_steps"],
+        "wall_s": record["wall_s"],
+        "compile_s": summary["compile_s"],
+        "sps_median": summary["sps_median"],
+        "success_last_epoch": curve[-1]["success"],
+        "played_episodes": args.transfer_episodes,
+        "played_mjx": transfer["mjx"]["mean"],
+        "played_original": transfer["gymnasium"]["mean"],
+        "physics": summary["physics"],
+        "load_average_1_5_15_before": record["load_average_1_5_15_before"],
+        "load_average_1_5_15_after": record["load_average_1_5_15_after"],
+        "curve": curve,
+    }
+
+
+def table(rows: Sequence[dict[str, Any]]) -> str:
+    """Markdown table of the rows: schedule, sampled per new transition, wall clock and env steps to the target,
+    and the success of the policy played afterwards on both envs."""
+    header = ["envs x updates x batch x cycles", "sampled / new", "seed", "wall clock to target (s)",
+              "env steps", "env steps/s", "played: project", "played: original"]  # fmt: skip
+    body = [
+        [r["point"], f"{r['ratio']:.1f}", str(r["seed"]),
+         f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
+         f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", f"{r['played_mjx']:.2f}", f"{r['played_original']:.2f}"]
+        for r in rows
+    ]  # fmt: skip
+    return markdown_table(header, body)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="folder for cpu_schedule_<task>_<tag>.json")
+    p.add_argument("--task", default="FetchPush", help="the task (default: FetchPush)")
+    p.add_argument("--points", nargs="+", required=True, metavar="NxUxB[xC]", help="schedules to measure")
+    p.add_argument("--cycles", type=run.number(int, 1), default=10, help="cycles per epoch of points without C")
+    p.add_argument("--seeds", type=run.number(int, 0), nargs="+", default=[0], help="seeds of every point")
+    p.add_argument("--target", type=run.number(float, 0), default=0.9, help="eval success to reach (default 0.9)")
+    p.add_argument("--eval-episodes", type=run.number(int, 1), default=50, help="test episodes per epoch (default 50)")
+    p.add_argument("--time-limit", type=run.number(float, 1), default=600.0,
+                   help="seconds a run may train before it counts as not reaching the target (default 600)")
+    p.add_argument("--max-env-steps", type=run.number(int, 1), default=2_000_000,
+                   help="env steps a run may take (default 2e6)")
+    p.add_argument("--transfer-episodes", type=run.number(int, 1), default=100,
+                   help="episodes played on each env after training (default 100)")
+    p.add_argument("--original-python", default=evaluate.DEFAULT_ORIGINAL_PYTHON,
+                   help="python of the side environment with the original envs (make reference-venv)")
+    p.add_argument("--tag", default="cpu", help="suffix of the file name (the machine)")
+    args = p.parse_args(argv)
+    points = [parse_point(text, args.cycles) for text in args.points]
+    path = args.out / f"cpu_schedule_{args.task}_{args.tag}.json"
+    data = json.loads(path.read_text()) if path.is_file() else {
+        "benchmark": "cpu_schedule", "task": args.task, "machine": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(), "rows": [],
+    }  # fmt: skip
+    for point in points:
+        for seed in args.seeds:
+            row = measure(args, point, seed)
+            data["rows"] = [r for r in data["rows"] if (r["point"], r["seed"]) != (row["point"], row["seed"])] + [row]
+            args.out.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(data, indent=1) + "\n")
+            print(table([row]).splitlines()[-1], flush=True)
+    print(table(data["rows"]))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
