@@ -85,12 +85,13 @@ ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
 TEST_EPISODES_PER_WORKER = 20
 CAPACITY_PER_WORKER = 1_000_000
-GRID_KEYS = {"description", "seeds", "experiments", "tasks", "controls", "order"}
+GRID_KEYS = {"description", "seeds", "seed_runs", "experiments", "tasks", "controls", "order"}
 ORDER_KEYS = {"tasks", "experiments"}
 # where an estimate and the measured minutes disagree by more than this share, the driver says so
 ESTIMATE_TOLERANCE = 0.2
 CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings"}
 TODO, RESUME, DONE, STALE = "todo", "resume", "done", "stale"
+SEED_FOLDER = "seed"
 # --cost-profile none: --budget without a cost model
 NO_PROFILE = "none"
 # what --budget keeps back, after a pair's training, for playing it on the original envs (100 episodes of 5 seeds
@@ -153,6 +154,9 @@ class Grid:
       order: ``(tasks, experiments)``: the order ``--budget`` runs the pairs in (``ordered``): the main
         experiments of these tasks first, task by task, the experiments in this order; then the controls; then
         the main experiments of the other tasks. Default: the file's order of tasks and experiments.
+      seed_runs: one ``phes_jax.run`` per seed (seed ``s`` in ``NAME/seed<s>``, run in the order seed 0 of every
+        experiment, then seed 1, ...) instead of the seeds vmapped in one (on a CPU, vmapped seeds cost as much
+        as separate runs, and separate ones keep a partial grid balanced).
     """
 
     seeds: int
@@ -161,6 +165,7 @@ class Grid:
     controls: tuple[Control, ...]
     description: str = ""
     order: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+    seed_runs: bool = False
 
     @property
     def task_names(self) -> list[str]:
@@ -179,6 +184,7 @@ class Job:
       group: ``"main"`` or ``"control"``.
       seeds: seeds vmapped in the run.
       settings: ``(config key, value)`` pairs, applied in order with ``--set``.
+      seed: the one seed of a grid with ``seed_runs`` (``seeds`` is then 1), or None: seeds 0 to ``seeds - 1``.
     """
 
     task: str
@@ -187,19 +193,27 @@ class Job:
     group: str
     seeds: int
     settings: tuple[tuple[str, Any], ...]
+    seed: int | None = None
 
     @property
     def argv(self) -> list[str]:
         """The ``phes_jax.run`` arguments, without ``--out``."""
         argv = ["--exp", self.exp, "--env", self.task, "--seeds", str(self.seeds), "--size", "full"]
+        argv += ["--seed", str(self.seed)] if self.seed is not None else []
         for key, value in self.settings:
             text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
             argv += ["--set", f"{key}={text}"]
         return argv
 
+    @property
+    def label(self) -> str:
+        """``name``, or ``name/seed<s>`` for one seed's run: the job's folder below its task."""
+        return self.name if self.seed is None else f"{self.name}/{SEED_FOLDER}{self.seed}"
+
     def folder(self, base: Path) -> Path:
-        """``base/task/name``: the job's folder under a runs or results directory."""
-        return Path(base) / self.task / self.name
+        """``base/task/name`` (``base/task/name/seed<s>`` for one seed's run): the job's folder under a runs or
+        results directory."""
+        return Path(base) / self.task / self.label
 
 
 def _settings(data: Any, where: str) -> tuple[tuple[str, Any], ...]:
@@ -227,6 +241,9 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
     seeds = data.get("seeds")
     if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
         raise cfg.ConfigError(f"grid: 'seeds' must be a positive int, got {seeds!r}")
+    seed_runs = data.get("seed_runs", False)
+    if not isinstance(seed_runs, bool):
+        raise cfg.ConfigError(f"grid: 'seed_runs' must be true or false, got {seed_runs!r}")
     experiments = _names(data.get("experiments"), "grid: 'experiments'")
     for exp in experiments:
         cfg.load_preset(exp)
@@ -277,6 +294,7 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
         controls=tuple(controls),
         description=str(data.get("description", "")),
         order=_order(data.get("order", {}), list(tasks), experiments),
+        seed_runs=seed_runs,
     )
 
 
@@ -305,11 +323,12 @@ def ordered(grid: Grid, selected: Sequence[Job]) -> list[Job]:
     controls = [c.name for c in grid.controls]
 
     def rank(job: Job) -> tuple:
+        seed = job.seed or 0
         if job.group == CONTROL:
-            return (1, controls.index(job.name), tasks.index(job.task))
+            return (1, controls.index(job.name), tasks.index(job.task), seed)
         if job.task in first:
-            return (0, first.index(job.task), exps.index(job.name))
-        return (2, tasks.index(job.task), exps.index(job.name))
+            return (0, first.index(job.task), seed, exps.index(job.name))
+        return (2, tasks.index(job.task), seed, exps.index(job.name))
 
     return sorted(selected, key=rank)
 
@@ -328,16 +347,18 @@ def load_grid(path: Path = GRID) -> Grid:
 
 
 def jobs(grid: Grid) -> list[Job]:
-    """Every pair of the grid: per task its main experiments, then its controls."""
+    """Every pair of the grid: per task its main experiments, then its controls (with ``seed_runs``, one job per
+    seed of each)."""
+    seeds = [(1, s) for s in range(grid.seeds)] if grid.seed_runs else [(grid.seeds, None)]
     out = []
     for task, settings in grid.tasks:
         for exp in grid.experiments:
-            out.append(Job(task, exp, exp, MAIN, grid.seeds, settings))
+            out += [Job(task, exp, exp, MAIN, n, settings, seed) for n, seed in seeds]
         for control in grid.controls:
             extra = dict(control.settings).get(task)
             if extra is not None:
                 base = settings if control.task_settings else ()
-                out.append(Job(task, control.name, control.exp, CONTROL, grid.seeds, base + extra))
+                out += [Job(task, control.name, control.exp, CONTROL, n, base + extra, seed) for n, seed in seeds]
     return out
 
 
@@ -454,7 +475,7 @@ def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfe
         python, "-m", "phes_jax.evaluate", str(job.folder(runs_dir)), "--out", str(job.folder(results_dir) / TRANSFER_FILE),
         "--original-python", transfer.python, "--episodes", str(transfer.episodes),
     ]  # fmt: skip
-    print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
+    print(f"{PROG}: {job.task} {job.label}: {shlex.join(command)}", flush=True)
     return subprocess.run(command).returncode
 
 
@@ -496,7 +517,7 @@ def execute(
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
     command += ["--stop-after", str(stop_after)] if stop_after is not None else []
     command += ["--time-limit", f"{time_limit:.0f}"] if time_limit is not None else []
-    print(f"{PROG}: {job.task} {job.name}: {shlex.join(command)}", flush=True)
+    print(f"{PROG}: {job.task} {job.label}: {shlex.join(command)}", flush=True)
     started = time.perf_counter()
     status = subprocess.run(command).returncode
     train_s = time.perf_counter() - started
@@ -509,7 +530,7 @@ def execute(
             python, "-m", "experiments.attention_plot", str(out),
             "--out", str(target / ATTENTION_FILE), "--png", str(out / "attention.png"),
         ]  # fmt: skip
-        print(f"{PROG}: {job.task} {job.name}: {shlex.join(attention)}", flush=True)
+        print(f"{PROG}: {job.task} {job.label}: {shlex.join(attention)}", flush=True)
         status = subprocess.run(attention).returncode
     if status == 0 and transfer is not None and transfers(job):
         status = play_transfer(job, runs_dir, results_dir, transfer, python)
@@ -521,13 +542,13 @@ def estimates(selected: Sequence[Job], profile_file: Path) -> dict[tuple[str, st
     try:
         profile = cost.load_profile(profile_file)
     except cost.CostError as e:
-        return {(job.task, job.name): str(e) for job in selected}
+        return {(job.task, job.label): str(e) for job in selected}
     out: dict[tuple[str, str], float | str] = {}
     for job in selected:
         try:
-            out[job.task, job.name] = cost.run_minutes(profile, job.exp, resolve(job))
+            out[job.task, job.label] = cost.run_minutes(profile, job.exp, resolve(job))
         except cost.CostError as e:
-            out[job.task, job.name] = str(e)
+            out[job.task, job.label] = str(e)
     return out
 
 
@@ -536,7 +557,7 @@ def cost_summary(selected: Sequence[Job], minutes: dict[tuple[str, str], float |
     lines = []
     for group, label in ((MAIN, "main pairs"), (CONTROL, "controls")):
         jobs_ = [j for j in selected if j.group == group]
-        known = [minutes[j.task, j.name] for j in jobs_ if isinstance(minutes[j.task, j.name], float)]
+        known = [minutes[j.task, j.label] for j in jobs_ if isinstance(minutes[j.task, j.label], float)]
         if jobs_:
             lines.append(
                 f"{PROG}: {label}: {sum(known):.1f} GPU min estimated for {len(known)} of {len(jobs_)} "
@@ -623,7 +644,7 @@ def check_estimates(done: Sequence[Job], results_dir: Path, profile: cost.Profil
         checked += 1
         note = off_estimate(summary["wall_time_s"] / 60.0, estimate)
         if note:
-            lines.append(f"{PROG}: {job.task} {job.name}: {note}")
+            lines.append(f"{PROG}: {job.task} {job.label}: {note}")
     return [f"{PROG}: {checked} done pair(s) on {profile.device} checked against the cost model", *lines]
 
 
@@ -646,10 +667,10 @@ def run_budget(
             print(f"{PROG}: error: --budget needs the cost model's profile: {e} (or --cost-profile {NO_PROFILE}: "
                   "the owed pairs in order while the minutes last)", file=sys.stderr)  # fmt: skip
             return 2
-    where = {(j.task, j.name): w for j, (w, _) in zip(selected, states)}
+    where = {(j.task, j.label): w for j, (w, _) in zip(selected, states)}
     owed, unestimated = [], []
     for job in ordered(grid, selected):
-        if where[job.task, job.name] not in (TODO, RESUME):
+        if where[job.task, job.label] not in (TODO, RESUME):
             continue
         config = resolve(job)
         timing = (0.0, 0.0)
@@ -657,9 +678,9 @@ def run_budget(
             try:
                 timing = cost.compile_seconds(profile, job.exp), cost.epoch_seconds(profile, job.exp, config)
             except cost.CostError as e:
-                unestimated.append(f"{job.task} {job.name} (no estimate: {e})")
+                unestimated.append(f"{job.task} {job.label} (no estimate: {e})")
                 continue
-        done = (latest_epoch(job.folder(runs_dir) / runfolder.CHECKPOINTS) or 0) if where[job.task, job.name] == RESUME else 0
+        done = (latest_epoch(job.folder(runs_dir) / runfolder.CHECKPOINTS) or 0) if where[job.task, job.label] == RESUME else 0
         owed.append((job, done, config.epochs, *timing))
     shares = budget_shares(owed, args.budget)
     source = "no cost model: the owed pairs in order while the minutes last" if profile is None else (
@@ -671,10 +692,10 @@ def run_budget(
             + (f", {share.minutes:.1f} min" if profile is not None else " (no estimate)")
             if share.epochs else "results to collect" if share.runs else "waits (no epoch fits)"
         )
-        print(f"  {share.job.task:<18} {share.job.name:<15} {plan}"
+        print(f"  {share.job.task:<18} {share.job.label:<15} {plan}"
               + (f"; then owed {share.owed:.1f} min" if profile is not None else ""))  # fmt: skip
     if profile is not None:
-        print("\n".join(check_estimates([j for j in selected if where[j.task, j.name] == DONE], results_dir, profile)))
+        print("\n".join(check_estimates([j for j in selected if where[j.task, j.label] == DONE], results_dir, profile)))
     if args.dry_run:
         return 0
     failed, ran, paused = [], [], []
@@ -688,29 +709,29 @@ def run_budget(
             paused.append(share)
             continue
         stop = share.epochs if share.done + share.epochs < share.total else None
-        outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.name] == RESUME,
+        outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.label] == RESUME,
                           transfer=transfer, stop_after=stop, time_limit=left if share.done < share.total else None)  # fmt: skip
         measured = outcome.train_s / 60.0
         note = off_estimate(measured, share.minutes) if share.epochs and profile is not None else ""
         estimate = f", {share.minutes:.1f} estimated" if profile is not None else ""
         trained = epochs_logged(job.folder(runs_dir))
-        ran.append(f"  {job.task:<18} {job.name:<15} {trained - share.done} epoch(s): {measured:.1f} min measured"
+        ran.append(f"  {job.task:<18} {job.label:<15} {trained - share.done} epoch(s): {measured:.1f} min measured"
                    + estimate + (f"; {note}" if note else "")
                    + ("" if outcome.finished else f"; paused after epoch {trained}"))  # fmt: skip
         if outcome.status != 0:
-            failed.append(f"{job.task} {job.name} (exit status {outcome.status})")
+            failed.append(f"{job.task} {job.label} (exit status {outcome.status})")
         elif not outcome.finished and profile is None:
             paused.append(share)
     print(f"{PROG}: ran:" + ("\n" + "\n".join(ran) if ran else " nothing"))
     if profile is None:
         print(f"{PROG}: still owed (no estimate):" + "".join(
-            f"\n  {s.job.task:<18} {s.job.name:<15} after epoch {epochs_logged(s.job.folder(runs_dir))} of {s.total}"
+            f"\n  {s.job.task:<18} {s.job.label:<15} after epoch {epochs_logged(s.job.folder(runs_dir))} of {s.total}"
             for s in paused))  # fmt: skip
     else:
         still = [s for s in shares if s.owed > 0]
         print(f"{PROG}: still owed: {sum(s.owed for s in still):.1f} GPU min" + "".join(
-            f"\n  {s.job.task:<18} {s.job.name:<15} {s.owed:.1f} min" for s in still))
-    for line in unestimated + [f"{j.task} {j.name} (stale)" for j in selected if where[j.task, j.name] == STALE]:
+            f"\n  {s.job.task:<18} {s.job.label:<15} {s.owed:.1f} min" for s in still))
+    for line in unestimated + [f"{j.task} {j.label} (stale)" for j in selected if where[j.task, j.label] == STALE]:
         print(f"{PROG}: not run: {line}")
     if failed:
         print(f"{PROG}: failed: {', '.join(failed)}", file=sys.stderr)
@@ -730,8 +751,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exps", help="comma-separated main experiments, or 'all'")
     p.add_argument("--controls", help="comma-separated controls, or 'all'")
     p.add_argument("--only", choices=(MAIN, "controls"), help="every main experiment, or every control, only")
-    p.add_argument("--runs-dir", default=str(RUNS), help=f"run folders (default: {RUNS})")
-    p.add_argument("--results-dir", default=str(RESULTS), help=f"copied results (default: {RESULTS.relative_to(ROOT)})")
+    p.add_argument("--runs-dir", default=None,
+                   help=f"run folders (default: runs/<the grid file's name>, for the default grid {RUNS})")
+    p.add_argument("--results-dir", default=None,
+                   help="copied results (default: experiments/results/<the grid file's name>, for the default grid "
+                   f"{RESULTS.relative_to(ROOT)})")
     p.add_argument(
         "--original-python",
         default=evaluate.DEFAULT_ORIGINAL_PYTHON,
@@ -774,6 +798,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns 0 when every selected pair is done, 1 otherwise, 2 for bad input."""
     try:
         args = build_parser().parse_args(argv)
+        args.runs_dir = args.runs_dir or str(RUNS.parent / Path(args.grid).stem)
+        args.results_dir = args.results_dir or str(RESULTS.parent / Path(args.grid).stem)
         grid = load_grid(Path(args.grid))
         selected = select(grid, args.tasks, args.exps, args.controls, args.only)
         runs_dir, results_dir = Path(args.runs_dir), Path(args.results_dir)
@@ -796,15 +822,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         note = (
             f" (made with another config: {'; '.join(diff)}; delete {job.folder(results_dir)} to rerun)" if diff else ""
         )
-        minute = minutes.get((job.task, job.name))
+        minute = minutes.get((job.task, job.label))
         estimate = f"{minute:7.1f} GPU min  " if isinstance(minute, float) else ""
-        print(f"{job.task:<18} {job.name:<15} {where:<7} {estimate}phes_jax.run {shlex.join(job.argv)}{note}")
+        print(f"{job.task:<18} {job.label:<15} {where:<7} {estimate}phes_jax.run {shlex.join(job.argv)}{note}")
     counts = {s: sum(w == s for w, _ in states) for s in (TODO, RESUME, DONE, STALE)}
     print(f"{PROG}: {len(selected)} pairs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
     if args.dry_run:
         print(cost_summary(selected, minutes, Path(args.cost_profile)))
         return 0
-    failed = [f"{job.task} {job.name} (stale)" for job, (where, _) in zip(selected, states) if where == STALE]
+    failed = [f"{job.task} {job.label} (stale)" for job, (where, _) in zip(selected, states) if where == STALE]
     for job, (where, _) in zip(selected, states):
         status = 0
         if where in (TODO, RESUME):
@@ -814,10 +840,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if (job.folder(runs_dir) / runfolder.CHECKPOINTS).is_dir():
                     status = play_transfer(job, runs_dir, results_dir, transfer, sys.executable)
                 else:
-                    failed.append(f"{job.task} {job.name} (no {TRANSFER_FILE}, and no run folder to play it from: "
+                    failed.append(f"{job.task} {job.label} (no {TRANSFER_FILE}, and no run folder to play it from: "
                                   "delete its results to rerun the pair)")
         if status != 0:
-            failed.append(f"{job.task} {job.name} (exit status {status})")
+            failed.append(f"{job.task} {job.label} (exit status {status})")
     if failed:
         print(f"{PROG}: not done: {', '.join(failed)}", file=sys.stderr)
         return 1

@@ -134,6 +134,27 @@ def test_selection(committed):
             ablation.select(grid, **kwargs)
 
 
+def test_seed_runs_are_one_run_per_seed_in_seed_order_with_their_own_folders(tmp_path, capsys):
+    grid = ablation.parse_grid({
+        "seeds": 2, "seed_runs": True, "experiments": ["E0", "E2"], "order": {"experiments": ["E2", "E0"]},
+        "tasks": {"PointReach": TINY},
+    })  # fmt: skip
+    ordered = ablation.ordered(grid, ablation.jobs(grid))
+    assert [j.label for j in ordered] == ["E2/seed0", "E0/seed0", "E2/seed1", "E0/seed1"]
+    job = ordered[3]
+    assert job.folder(tmp_path) == tmp_path / "PointReach" / "E0" / "seed1"
+    config = ablation.resolve(job)
+    assert (config.seeds, config.seed) == (1, 1)
+    vmapped = ablation.jobs(point_grid())
+    assert [(j.label, ablation.resolve(j).seeds, ablation.resolve(j).seed) for j in vmapped] == [("E0", 2, 0), ("E2", 2, 0)]
+    # the dry run of a grid file lists its one-seed runs
+    grid_file = tmp_path / "mine.json"
+    grid_file.write_text(json.dumps({"seeds": 1, "seed_runs": True, "experiments": ["E0"], "tasks": {"PointReach": TINY}}))
+    assert ablation.main(["--grid", str(grid_file), "--dry-run", "--no-transfer"]) == 0
+    out = capsys.readouterr().out
+    assert "PointReach         E0/seed0        todo" in out and "--seeds 1 --size full --seed 0" in out
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
@@ -144,6 +165,7 @@ def test_selection(committed):
         ({"controls": {"x": {"exp": "E0", "tasks": {"FetchSlide": {}}}}}, "not a grid task"),
         ({"controls": {"E0": {"exp": "E0", "tasks": {"PointReach": {}}}}}, "main experiment's"),
         ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {}}, "sett": {}}}}, "unknown field"),
+        ({"seed_runs": "yes"}, "'seed_runs' must be true or false"),
     ],
 )
 def test_bad_grid_files(change, message):

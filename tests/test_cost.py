@@ -162,7 +162,8 @@ def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_d
     # trains 2 epochs of 17.3 s; Slide E0 (12 s + 11.3 s an epoch) gets no epoch in the 13.4 s left
     assert ablation.main([*argv, "--budget", "10"]) == 0
     out = capsys.readouterr().out
-    trained = [(c[c.index("--env") + 1], c[c.index("--exp") + 1], "--stop-after" in c and c[-1]) for c in commands]
+    trained = [(c[c.index("--env") + 1], c[c.index("--exp") + 1], "--stop-after" in c and c[c.index("--stop-after") + 1])
+               for c in commands]  # fmt: skip
     assert trained == [("FetchPush", "E2", False), ("FetchPush", "E0", False), ("FetchSlide", "E2", "2")]
     assert (results_dir / "FetchPush" / "E2" / "summary.json").is_file()
     assert not (results_dir / "FetchSlide" / "E2").exists()  # paused: nothing copied before its last epoch
@@ -186,3 +187,47 @@ def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_d
     assert ("FetchPush", "E2") not in plan  # done
     assert "1 done pair(s) on NVIDIA H100 80GB HBM3 checked" in out
     assert "FetchPush E2: measured 8.2 min against 5.5 estimated (+50%)" in out
+
+
+def test_budget_without_a_cost_model_runs_the_owed_pairs_in_order_until_one_runs_out_of_time(tmp_path, capsys,
+                                                                                             monkeypatch):
+    grid_file = tmp_path / "grid.json"
+    settings = {"num_envs": 256, "updates_per_cycle": 270, "epochs": 20}
+    grid_file.write_text(json.dumps({
+        "seeds": 5, "experiments": ["E0", "E2"], "order": {"tasks": ["FetchPush"], "experiments": ["E2", "E0"]},
+        "tasks": {"FetchSlide": settings, "FetchPush": settings}, "controls": {},
+    }))  # fmt: skip
+    grid = ablation.load_grid(grid_file)
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir),
+            "--cost-profile", "none", "--no-transfer"]  # fmt: skip
+    commands = []
+
+    def fake_run(command, **kwargs):
+        """A phes_jax.run that trains every epoch, except that the second pair runs out of time after 3."""
+        if command[2] != "phes_jax.run":
+            return subprocess.CompletedProcess(command, 0)
+        commands.append(command)
+        out = Path(command[command.index("--out") + 1])
+        job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
+        write_results(job, out, epochs=3 if len(commands) == 2 else ablation.resolve(job).epochs)
+        (out / "metrics.csv").write_text("")
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(ablation.subprocess, "run", fake_run)
+    assert ablation.main([*argv, "--budget", "30", "--dry-run"]) == 0
+    plan = capsys.readouterr().out
+    assert "no cost model" in plan and "epochs 1-20 of 20 (no estimate)" in plan and not commands
+    assert ablation.main([*argv, "--budget", "30"]) == 0
+    out = capsys.readouterr().out
+    trained = [(c[c.index("--env") + 1], c[c.index("--exp") + 1]) for c in commands]
+    assert trained == [("FetchPush", "E2"), ("FetchPush", "E0")]  # FetchSlide waits behind the paused pair
+    limits = [float(c[c.index("--time-limit") + 1]) for c in commands]
+    assert all(limit <= 30 * 60 for limit in limits) and limits[1] <= limits[0]
+    assert "--stop-after" not in commands[0] and "--stop-after" not in commands[1]
+    assert (results_dir / "FetchPush" / "E2" / "summary.json").is_file()
+    assert not (results_dir / "FetchPush" / "E0").exists()
+    owed = out[out.index("still owed (no estimate)"):]
+    assert "FetchPush          E0              after epoch 3 of 20" in owed
+    assert "FetchSlide         E2              after epoch 0 of 20" in owed and "FetchSlide         E0" in owed
+    assert "paused after epoch 3" in out

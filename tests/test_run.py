@@ -58,6 +58,8 @@ def error_line(capsys, argv):
         (["--sweep", "network.hidden=64,128"], "shape-defining.*separate run"),
         (["--sweep", "replay.alpha=0.5,2"], "alpha"),
         (["--set", "env.max_stepp=0.2"], "max_stepp"),
+        (["--time-limit", "0.5"], "argument --time-limit: expected a number >= 1, got '0.5'"),
+        (["--until-success", "-0.1"], "argument --until-success: expected a number >= 0, got '-0.1'"),
         (["--resume"], "--resume needs --out"),
         (["--stop-after", "0"], "argument --stop-after: expected an integer >= 1, got '0'"),
         (["--out", "/proc/x"], "--out /proc/x cannot be written"),
@@ -188,6 +190,33 @@ def test_stop_after_pauses_at_a_checkpoint_and_resume_finishes_the_same_run(fini
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resuming" in resumed.stderr and "final eval success" in resumed.stderr
     assert learning_columns(runlog.read_rows(out)) == learning_columns(runlog.read_rows(reference))
+
+
+@pytest.mark.slow
+def test_time_limit_pauses_after_the_epoch_that_ran_out_and_until_success_ends_the_run(finished, tmp_path):
+    reference, cache, _ = finished
+    out = tmp_path / "timed"
+    # a second is gone before the first epoch ends: that epoch runs, no other does
+    paused = subprocess.run(
+        cli(out, "--time-limit", "1", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV,
+        timeout=600,
+    )  # fmt: skip
+    assert paused.returncode == 0, paused.stderr[-3000:]
+    assert "stopped after epoch 1 of 6 (--time-limit)" in paused.stderr and "final eval success" not in paused.stderr
+    assert {r["epoch"] for r in runlog.read_rows(out)} == {1}
+    assert saved_epochs(out / "checkpoints") == [1]
+    # every eval success is >= 0: the resumed run ends after its first epoch, as a finished run
+    ended = subprocess.run(
+        cli(out, "--resume", "--until-success", "0", cache=cache), capture_output=True, text=True, cwd=tmp_path,
+        env=FAST_ENV, timeout=600,
+    )  # fmt: skip
+    assert ended.returncode == 0, ended.stderr[-3000:]
+    assert "after epoch 2 (--until-success)" in ended.stderr and "final eval success" in ended.stderr
+    assert saved_epochs(out / "checkpoints") == [1, 2]
+    rows = runlog.read_rows(out)
+    assert {r["epoch"] for r in rows} == {1, 2}
+    assert learning_columns(rows) == learning_columns([r for r in runlog.read_rows(reference) if r["epoch"] <= 2])
+    assert json.loads((out / run.SUMMARY_FILE).read_text())["epochs"] == 2
 
 
 @pytest.mark.slow
