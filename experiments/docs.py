@@ -525,8 +525,15 @@ def stability(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("stability_*.json", "python -m experiments.stability"))
 
 
+def interval(stat: dict[str, Any], digits: int) -> str:
+    """``value [low, high]`` of a ``scripted_transfer.summary`` statistic."""
+    low, high = stat["95"]
+    return f"{num(stat['value'], digits)} [{num(low, digits)}, {num(high, digits)}]"
+
+
 def scripted_transfer(ctx: Context) -> str:
-    """Hand-written controllers on MJX and on the original, with the interval of the difference."""
+    """Hand-written controllers on MJX and on the original: success, heading spread and final distance with
+    their 95% intervals, the interval of the difference in success, and how far the object turned."""
     rows = []
     for r in ctx.records("scripted_transfer*.json"):
         for task, t in r.data["tasks"].items():
@@ -535,12 +542,18 @@ def scripted_transfer(ctx: Context) -> str:
             turn = "-" if yaw is None else " / ".join(
                 f"{num(yaw[side]['mean'], 2)}, {num(yaw[side]['p90'], 2)}, {pct(yaw[side]['over_0.3'])}"
                 for side in ("mjx", "original"))  # fmt: skip
+            stats = [
+                "-" if k not in t["mjx"] else f"{interval(t['mjx'][k], d)} / {interval(t['original'][k], d)}"
+                for k, d in (("success", 3), ("heading_spread", 1), ("final_distance", 3))
+            ]
+            outside = [k.replace("_", " ") for k, inside in t["within_original_95"].items() if not inside]
             rows.append((r, [
-                task, f"mjx-{r.data['impl']}", num(r.data["episodes"]), num(t["mjx_success"], 3),
-                num(t["original_success"], 3), f"[{num(low, 3)}, {num(high, 3)}]", "yes" if t["agree"] else "no", turn,
+                task, t["physics"], num(r.data["episodes"]), *stats, f"[{num(low, 3)}, {num(high, 3)}]",
+                ", ".join(outside) or "none", turn,
             ]))  # fmt: skip
-    header = ["task", "physics", "episodes", "success on MJX", "on the original", "original - MJX, 95% interval",
-              "interval holds 0", "object's final yaw rad: mean, p90, over 0.3 rad (MJX / original)"]  # fmt: skip
+    header = ["task", "physics", "episodes", "success (MJX / original)", "heading spread deg (MJX / original)",
+              "median final distance m (MJX / original)", "original - MJX success, 95% interval",
+              "MJX outside the original's interval", "object's final yaw rad: mean, p90, over 0.3 rad (MJX / original)"]  # fmt: skip
     return tabled(ctx, header, rows, none_yet("scripted_transfer_*.json", "python -m experiments.scripted_transfer"))
 
 

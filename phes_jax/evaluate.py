@@ -98,14 +98,20 @@ class OriginalEpisodes:
     Attributes:
       header: the workers' JSON header (versions, ``max_episode_steps``, ``distance_threshold``, sizes).
       success: ``[n]`` 1.0 where episode ``j``'s last step succeeded.
-      final: ``[n, obs + goal + goal + 1]`` the last step's rows (``gym_worker``'s layout).
+      path: ``[steps + 1, n, obs + goal + goal + 1]`` the rows after the reset and after every step
+        (``gym_worker``'s layout).
       seconds: wall time of the episodes (workers' start included).
     """
 
     header: dict[str, Any]
     success: np.ndarray
-    final: np.ndarray
+    path: np.ndarray
     seconds: float
+
+    @property
+    def final(self) -> np.ndarray:
+        """``[n, obs + goal + goal + 1]`` the last step's rows."""
+        return self.path[-1]
 
 
 def build_parser() -> run.Parser:
@@ -299,12 +305,13 @@ def play_original(
         sizes = header["sizes"]
         cut = np.cumsum([sizes["observation"], sizes["achieved_goal"], sizes["desired_goal"]])
         bounds = np.cumsum([0] + [len(s) for s in shares])
-        rows = np.concatenate(collect())
+        path = [np.concatenate(collect())]
         bar = tqdm(range(steps), desc=f"{env_id} steps", unit="step", disable=not progress, dynamic_ncols=True)
         for _ in bar:
+            rows = path[-1]
             actions = np.asarray(policy(rows[:, : cut[0]], rows[:, cut[1] : cut[2]]), np.float64)
             post([actions[a:b] for a, b in zip(bounds[:-1], bounds[1:])])
-            rows = np.concatenate(collect())
+            path.append(np.concatenate(collect()))
         for proc in procs:
             proc.stdin.close()
         for proc, log in zip(procs, logs):
@@ -317,7 +324,7 @@ def play_original(
                 proc.wait()
         for log in logs:
             log.close()
-    return OriginalEpisodes(header=header, success=rows[:, -1].copy(), final=rows, seconds=time.perf_counter() - start)
+    return OriginalEpisodes(header=header, success=path[-1][:, -1].copy(), path=np.stack(path), seconds=time.perf_counter() - start)
 
 
 def agent_policy(agent: ddpg.Agent, agents: ddpg.AgentState, runs: int) -> Policy:

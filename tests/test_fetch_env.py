@@ -266,16 +266,19 @@ def test_scripted_grasp_lifts_the_object_in_both(impl):
     assert dev["object_final"] <= CONTACT_BOUND[impl], dev
 
 
+SLIDE_BOUND = {"jax": 0.1, "c": 0.02}
+
+
 @pytest.mark.mjx_replay
 @pytest.mark.parametrize("impl", REPLAYED)
 def test_slide_strike_sends_the_puck_sliding_as_in_the_original(impl):
     arrays, _ = reference()
     dev = fidelity.compare(fetch_env("FetchSlide", impl), arrays, fetch_run("FetchSlide", impl))["strike"]
     assert dev["object_moved_ref"] > 0.2 and dev["object_moved"] > 0.2
-    # MJX-JAX's puck is a 16-gon prism, which MuJoCo C (float64) lands 34 mm from the original after 516 mm;
-    # MuJoCo C's is the original's cylinder, which this MuJoCo (3.17; the recording is 3.11's) lands 77 mm
-    # off in float64, 72 mm with float32 state: a sliding puck amplifies any difference
-    assert dev["object_final"] <= 0.2 * dev["object_moved_ref"], dev
+    # MJX-JAX's puck is a 16-gon prism, which MuJoCo C (float64) lands 34 mm from the original after 516 mm: a
+    # sliding puck amplifies any difference. MuJoCo C's is the original's cylinder with libccd's contacts
+    # (slide.xml): 19.5 mm off (MuJoCo 3.17's native contacts, with the earlier pairs' margin 0: 72 mm)
+    assert dev["object_final"] <= SLIDE_BOUND[impl], dev
 
 
 @pytest.mark.mjx_replay

@@ -173,6 +173,7 @@ class FetchConfig:
             base=self.base,
             puck=self.puck,
             puck_sides=self.puck_sides,
+            impl=self.impl,
         )
 
 

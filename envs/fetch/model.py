@@ -3,7 +3,8 @@
 Everything here happens once, at env construction, on the CPU with plain
 MuJoCo: load the task MJCF (``assets/``), give the Slide puck the shape the
 physics implementation collides (the original's cylinder on MuJoCo C and MJX-Warp, a
-convex prism mesh on MJX-JAX, which has no cylinder-box collision), apply the
+convex prism mesh on MJX-JAX, which has no cylinder-box collision; on MJX-Warp the
+fingers meet it through :func:`side_capsule`), apply the
 physics options of the config, look up every id, and replay the original's
 ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get the initial
 state that every reset starts from. :func:`bounds` sizes MJX-Warp's contact
@@ -53,6 +54,7 @@ PAIR_CONTACTS = {
     frozenset({_G.mjGEOM_PLANE, _G.mjGEOM_MESH}): 4,
     frozenset({_G.mjGEOM_BOX, _G.mjGEOM_CYLINDER}): 4,
     frozenset({_G.mjGEOM_BOX, _G.mjGEOM_MESH}): 4,
+    frozenset({_G.mjGEOM_BOX, _G.mjGEOM_CAPSULE}): 2,
 }
 
 
@@ -82,6 +84,7 @@ class Physics:
     base: str
     puck: str
     puck_sides: int
+    impl: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +133,11 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
         mesh.uservert = puck_vertices(radius, half_height, physics.puck_sides).ravel()
         geom.type = mujoco.mjtGeom.mjGEOM_MESH
         geom.meshname = "puck"
+        for pair in spec.pairs:
+            if "object0" in (pair.geomname1, pair.geomname2):
+                pair.margin = 0.0  # MJX-JAX collides meshes without margins
+    if xml == "slide.xml" and physics.impl == "warp" and physics.puck == "cylinder":
+        side_capsule(spec)
     if not physics.floor_contact:
         for pair in list(spec.pairs):
             if {pair.geomname1, pair.geomname2} == {"object0", "floor0"}:
@@ -142,6 +150,33 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
     model.opt.ls_iterations = physics.ls_iterations
     model.opt.cone = CONES[physics.cone]
     return model
+
+
+def side_capsule(spec: mujoco.MjSpec) -> None:
+    """The Slide fingers' pairs moved from the puck to a massless capsule of its radius inside it, flush with
+    its top (its cylindrical part: the puck's lower 15 mm; its lower cap below the table, which it does not
+    collide with).
+
+    slide.xml's ``nativeccd="disable"`` gives MuJoCo C the finger-puck contacts of the original's MuJoCo 3.11
+    (libccd); MJX-Warp ignores the flag, and its own convex contacts of a finger edge on the puck's side
+    (MuJoCo 3.17's) send a struck puck along the finger face's normal. Box-capsule is a primitive pair there
+    (one to two contacts, normals from the capsule's axis), nearer the original's strike
+    (docs/FIDELITY.md, "The Slide strike").
+    """
+    puck = spec.geom("object0")
+    radius, half_height = puck.size[0], puck.size[1]
+    body = spec.body("object0")
+    cap = body.add_geom()
+    cap.name = "object0:side"
+    cap.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+    cap.size = [radius, half_height - radius / 2, 0]
+    cap.pos = [0, 0, -radius / 2]
+    cap.mass = 0.0
+    cap.group = 3
+    cap.contype = cap.conaffinity = 0
+    for pair in spec.pairs:
+        if pair.geomname2 == "object0" and "finger" in pair.geomname1:
+            pair.geomname2 = "object0:side"
 
 
 def weld_base(spec: mujoco.MjSpec, xml: str) -> None:

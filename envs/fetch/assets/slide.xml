@@ -5,7 +5,11 @@
 <mujoco model="FetchSlide">
   <compiler angle="radian" coordinate="local"/>
   <option timestep="0.002">
-    <flag warmstart="enable"/>
+    <!-- libccd for convex pairs: the finger-puck contacts of the original's MuJoCo (3.11). From 3.17 on,
+         the native pipeline gives a finger edge striking the puck's side two rim contacts with the finger
+         face's normal, and a strike no longer sends the puck where it does in the original
+         (docs/FIDELITY.md, "The Slide strike"). MJX-Warp ignores this flag (envs.fetch.model). -->
+    <flag warmstart="enable" nativeccd="disable"/>
   </option>
   <include file="shared.xml"/>
   <worldbody>
@@ -32,8 +36,8 @@
     <pair geom1="robot0:base_link" geom2="floor0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
-    <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0"/>
-    <pair geom1="robot0:l_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0"/>
+    <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
+    <pair geom1="robot0:l_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair geom1="object0" geom2="table0" friction="0.1 0.1 0.005 0.0001 0.0001"/>
     <pair geom1="object0" geom2="floor0"/>
   </contact>
