@@ -73,6 +73,7 @@ from phes_jax.checkpoint import latest_epoch
 PROG = "experiments.ablation"
 ROOT = Path(__file__).resolve().parents[1]
 GRID = ROOT / "experiments" / "ablation.json"
+CPU_GRID = ROOT / "experiments" / "ablation_cpu.json"  # the study at the CPU schedule (docs/ABLATION.md)
 RUNS = Path("runs") / "ablation"
 RESULTS = ROOT / "experiments" / "results" / "ablation"
 MAIN = "main"

@@ -174,10 +174,11 @@ class Results:
 def sps_config(
     exp: str, num_envs: int, base: dict[str, Any], cycles: int | None = None, seeds: int = 1
 ) -> cfg.Config:
-    """``exp`` with ``seeds`` seeds at ``num_envs`` envs, its data-to-update ratio kept (``cycles``: per epoch)."""
+    """``exp`` with ``seeds`` seeds at ``num_envs`` envs, its data-to-update ratio kept (``cycles``: per epoch;
+    keys of ``base``, ``--set`` among them, come after the scaling)."""
     preset = make_config(exp, base)
     extra = {"cycles_per_epoch": cycles} if cycles else {}
-    return make_config(exp, {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs), **extra})
+    return make_config(exp, {**scaled(preset, num_envs, preset.num_envs), **base, "seeds": seeds, **extra})
 
 
 def bench_sps(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
@@ -213,7 +214,7 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
     medians = {}
     extra = {"cycles_per_epoch": args.sps_cycles} if args.sps_cycles else {}
     configs = {
-        seeds: make_config("E0", {**base, "seeds": seeds, **scaled(preset, num_envs, preset.num_envs), **extra})
+        seeds: make_config("E0", {**scaled(preset, num_envs, preset.num_envs), **base, "seeds": seeds, **extra})
         for seeds in (1, args.seeds)
     }
     for seeds, config in configs.items():
@@ -240,7 +241,7 @@ def bench_seeds(args, results: Results, base: dict[str, Any], compiled: Compiled
 def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled) -> None:
     for env in args.to90_envs:
         preset = make_config("E0", {**base, "env": env})
-        overrides = {**base, "env": env, "seeds": 1, **scaled(preset, args.envs[0], preset.num_envs)}
+        overrides = {**scaled(preset, args.envs[0], preset.num_envs), **base, "env": env, "seeds": 1}
         if args.to90_epochs:
             overrides["epochs"] = args.to90_epochs
         if args.to90_cycles:
@@ -493,6 +494,11 @@ def main() -> None:
     p.add_argument(
         "--profile-tasks", default="", help="profile: comma-separated tasks of E0's rollout and evaluation (default: none)"
     )
+    p.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+        help="a config key of every variant (not num_envs: --envs), after the data-to-update scaling, e.g. "
+        "--set updates_per_cycle=40 --set env.impl=c; repeatable",
+    )
     run.add_compile_cache(p, default="off")
     p.add_argument(
         "--replot", nargs="+", type=Path, default=None, metavar="JSON",
@@ -514,6 +520,11 @@ def main() -> None:
     compiled = Compiled(SMALL_COMPILE if small else {})
     base = {**SMALL} if small else {}
     base["env"] = args.sps_env or ("PointReach" if small else "FetchPush")
+    for item in args.sets:
+        key, value = cfg.parse_assignment(item)
+        if key == "num_envs":
+            p.error("--set num_envs: the env counts are --envs")
+        base[key] = value
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     device = jax.devices()[0]

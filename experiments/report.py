@@ -91,6 +91,8 @@ class Run:
       config: ``config.json``.
       attention: ``attention.json``, or None.
       transfer: ``transfer.json`` (``phes_jax.evaluate``: the policies on MJX and on the original), or None.
+      seed_configs: for the runs of a grid with ``seed_runs``, pooled here: each seed's ``config.json`` by seed;
+        None for one run of vmapped seeds.
     """
 
     task: str
@@ -100,6 +102,7 @@ class Run:
     config: dict[str, Any]
     attention: dict[str, Any] | None
     transfer: dict[str, Any] | None = None
+    seed_configs: dict[int, dict[str, Any]] | None = None
 
     def curve(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(epochs [E], env steps per seed [E], values [E, seeds])`` of ``key``."""
@@ -116,21 +119,69 @@ class Run:
         return key in self.rows[0]
 
 
+def _read(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any], Any, Any]:
+    """A results folder's rows, summary, config, attention weights and transfer (the last two None if absent)."""
+    attention, transfer = folder / ablation.ATTENTION_FILE, folder / ablation.TRANSFER_FILE
+    return (
+        runlog.read_rows(folder),
+        json.loads((folder / run.SUMMARY_FILE).read_text()),
+        json.loads((folder / run.CONFIG_FILE).read_text()),
+        json.loads(attention.read_text()) if attention.is_file() else None,
+        json.loads(transfer.read_text()) if transfer.is_file() else None,
+    )
+
+
+def pool_seeds(task: str, name: str, folders: dict[int, Path]) -> Run:
+    """One ``Run`` of the one-seed runs ``folders`` (by seed) of a grid with ``seed_runs``.
+
+    The rows keep their seed (``seed`` set to the run's), the summary is recomputed from the pooled rows (its
+    env steps/s and wall time: the median over the runs), the transfers are joined seed by seed (only when every
+    run has one, of the same epoch and episodes), the attention weights are the first seed's.
+    """
+    rows, summaries, configs, transfers, attention = [], [], {}, [], None
+    for seed, folder in sorted(folders.items()):
+        seed_rows, summary, config, weights, transfer = _read(folder)
+        rows += [{**r, "seed": seed} for r in seed_rows]
+        summaries.append(summary)
+        configs[seed] = config
+        transfers.append(transfer)
+        attention = attention or weights
+    extra = {k: v for k, v in summaries[0].items() if k in ("params", "device", "physics", "devices", "processes")}
+    summary = run_report.summarize(rows, {
+        **extra, "compile_s": float(np.median([s["compile_s"] for s in summaries])), "seed_runs": sorted(folders),
+    })  # fmt: skip
+    summary["sps_median"] = float(np.median([r["time/sps"] for r in rows]))
+    summary["wall_time_s"] = float(np.median([s["wall_time_s"] for s in summaries]))
+    joined = None
+    if all(t is not None for t in transfers) and len({(t["epoch"], t["episodes"]) for t in transfers}) == 1:
+        joined = {**transfers[0], "runs": [f"seed {s}" for s in sorted(folders)]}
+        for backend in evaluate.BACKENDS:
+            if all(backend in t for t in transfers):
+                success = [x for t in transfers for x in t[backend]["success"]]
+                joined[backend] = {**transfers[0][backend], "success": success, "mean": float(np.mean(success))}
+            else:
+                joined.pop(backend, None)
+    return Run(task, name, rows, summary, configs[min(configs)], attention, joined, configs)
+
+
 def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
-    """Every ``results_dir/<task>/<name>/`` holding a ``summary.json``, keyed by ``(task, name)``."""
+    """Every ``results_dir/<task>/<name>/`` holding a ``summary.json``, keyed by ``(task, name)``; the one-seed
+    runs ``results_dir/<task>/<name>/seed<s>/`` of a grid with ``seed_runs`` pooled into one (``pool_seeds``)."""
     runs = {}
     for summary in sorted(Path(results_dir).glob(f"*/*/{run.SUMMARY_FILE}")):
         folder = summary.parent
-        attention, transfer = folder / ablation.ATTENTION_FILE, folder / ablation.TRANSFER_FILE
+        rows, summary_, config, attention, transfer = _read(folder)
         runs[(folder.parent.name, folder.name)] = Run(
-            task=folder.parent.name,
-            name=folder.name,
-            rows=runlog.read_rows(folder),
-            summary=json.loads(summary.read_text()),
-            config=json.loads((folder / run.CONFIG_FILE).read_text()),
-            attention=json.loads(attention.read_text()) if attention.is_file() else None,
-            transfer=json.loads(transfer.read_text()) if transfer.is_file() else None,
+            folder.parent.name, folder.name, rows, summary_, config, attention, transfer
         )
+    seeded: dict[tuple[str, str], dict[int, Path]] = {}
+    for summary in sorted(Path(results_dir).glob(f"*/*/{ablation.SEED_FOLDER}*/{run.SUMMARY_FILE}")):
+        folder = summary.parent
+        seed = folder.name[len(ablation.SEED_FOLDER):]
+        if seed.isdigit():
+            seeded.setdefault((folder.parent.parent.name, folder.parent.name), {})[int(seed)] = folder
+    for (task, name), folders in seeded.items():
+        runs[(task, name)] = pool_seeds(task, name, folders)
     return runs
 
 
@@ -242,6 +293,7 @@ def run_row(ctx: "Context", r: Run) -> list[str]:
     """A table row: final success IQM [CI] (task threshold, looser tolerance), 90% reach, speed, size."""
     tol = tolerance_key(r)
     epoch, steps = run_report.first_reaching(r.rows)
+    walls = [row["time/wall_s"] for row in r.rows if row["epoch"] == epoch]
     return [
         r.name,
         str(r.summary["seeds"]),
@@ -250,6 +302,7 @@ def run_row(ctx: "Context", r: Run) -> list[str]:
         f"{ctx.final_iqm(r, tol)} @ {tol.split('@')[1]} m" if tol else "-",
         _epoch(epoch),
         _steps(steps),
+        _minutes(float(np.median(walls))) if walls else "not reached",
         f"{r.summary['sps_median']:,.0f}",
         _minutes(r.summary["wall_time_s"]),
         f"{r.summary['params']['total']:,}",
@@ -258,7 +311,7 @@ def run_row(ctx: "Context", r: Run) -> list[str]:
 
 RUN_HEADER = [
     "run", "seeds", "epochs", "final success IQM [95% CI]", "at looser tolerance", "epochs to 90%",
-    "env steps to 90% (per seed)", "env steps/s (all seeds)", "wall time", "parameters",
+    "env steps to 90% (per seed)", "wall clock to 90%", "env steps/s (of a run)", "wall time", "parameters",
 ]  # fmt: skip
 
 
@@ -267,7 +320,9 @@ RUN_HEADER = [
 
 @dataclasses.dataclass(frozen=True)
 class Context:
-    """What every section reads: the grid, the runs, where figures go and the bootstrap settings."""
+    """What every section reads: the grid, the runs, where figures go and the bootstrap settings; ``heading``:
+    what a section's heading starts with before its own ``#`` (``#``: ``##`` sections), ``prefix``: of the figures'
+    file names (each grid of the report has its own)."""
 
     grid: ablation.Grid
     runs: dict[tuple[str, str], Run]
@@ -275,6 +330,8 @@ class Context:
     reps: int
     seed: int
     memo: dict[tuple, Estimate] = dataclasses.field(default_factory=dict, compare=False, repr=False)
+    heading: str = "#"
+    prefix: str = ""
 
     def final_iqm(self, r: Run, key: str = SUCCESS) -> Estimate:
         """IQM over seeds of ``key`` at the run's last epoch, with its interval (computed once)."""
@@ -330,7 +387,8 @@ def settings_section(ctx: Context) -> str:
         "task", "run", "envs", "cycles/epoch", "updates/cycle", "batch", "epochs", "seeds",
         "env steps per seed", "replay", "network", "env overrides", "device",
     ]  # fmt: skip
-    return "## Settings\n\n" + markdown_table(header, rows) if rows else "## Settings\n\nNo results yet."
+    head = f"{ctx.heading}# Settings"
+    return f"{head}\n\n" + markdown_table(header, rows) if rows else f"{head}\n\nNo results yet."
 
 
 def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path | None:
@@ -349,7 +407,7 @@ def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    path = ctx.folder / f"curves_{task}.png"
+    path = ctx.folder / f"{ctx.prefix}curves_{task}.png"
     fig.savefig(path)
     plt.close(fig)
     return path
@@ -384,7 +442,7 @@ def comparison_facts(ctx: Context, task: str) -> list[str]:
 def task_section(ctx: Context, task: str) -> str:
     """Table, learning curves and comparison sentences of the main experiments on ``task``."""
     rows = [run_row(ctx, r) for n in ctx.grid.experiments if (r := ctx.get(task, n)) is not None]
-    parts = [f"### {task}" + (" (sanity task)" if task in SANITY_TASKS else "")]
+    parts = [f"{ctx.heading}## {task}" + (" (sanity task)" if task in SANITY_TASKS else "")]
     if not rows:
         return parts[0] + "\n\nNo main experiment has results yet."
     parts.append(markdown_table(RUN_HEADER, rows))
@@ -438,7 +496,7 @@ def plot_improvement(ctx: Context) -> Path | None:
     ax.set(xlim=(-0.02, 1.02), xlabel="probability of improvement (final success), 95% bootstrap interval")
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
-    path = ctx.folder / "probability_of_improvement.png"
+    path = ctx.folder / f"{ctx.prefix}probability_of_improvement.png"
     fig.savefig(path)
     plt.close(fig)
     return path
@@ -538,7 +596,7 @@ def generalization_section(ctx: Context) -> str:
 def transfer_section(ctx: Context) -> str:
     """The main experiments' final policies on MJX and on the original gymnasium-robotics envs, per task."""
     head = (
-        "## The policies on the original environments\n\n"
+        f"{ctx.heading}# The policies on the original environments\n\n"
         "Each seed's final policy played deterministically on its MJX env and on gymnasium-robotics' "
         f"`Fetch*-{evaluate.ORIGINAL_VERSION}` (MuJoCo C), the same episodes per seed on both "
         "(`python -m phes_jax.evaluate`); success is the last step within the task's threshold on both."
@@ -593,33 +651,64 @@ def attention_section(ctx: Context) -> str:
 
 
 def missing_section(ctx: Context) -> str:
-    """Grid pairs without results ("not run"), results made with another config, results outside the grid."""
-    planned = ablation.jobs(ctx.grid)
-    rows = [[j.task, j.name, "not run"] for j in planned if (j.task, j.name) not in ctx.runs]
-    for j in planned:
+    """Grid pairs (one-seed runs of a grid with ``seed_runs``) without results ("not run"), results made with
+    another config, results outside the grid."""
+    rows = []
+    for j in ablation.jobs(ctx.grid):
         r = ctx.get(j.task, j.name)
-        if r is not None:
-            diff = run.differences(r.config, cfg.to_dict(ablation.resolve(j)))
-            if diff:
-                rows.append([j.task, j.name, "made with another config than the grid's: " + "; ".join(diff)])
-    known = {(j.task, j.name) for j in planned}
+        saved = None if r is None else r.config if j.seed is None else (r.seed_configs or {}).get(j.seed)
+        if saved is None:
+            rows.append([j.task, j.label, "not run"])
+            continue
+        diff = run.differences(saved, cfg.to_dict(ablation.resolve(j)))
+        if diff:
+            rows.append([j.task, j.label, "made with another config than the grid's: " + "; ".join(diff)])
+    known = {(j.task, j.name) for j in ablation.jobs(ctx.grid)}
     rows += [[t, n, "in the results but not in the grid"] for (t, n) in sorted(ctx.runs) if (t, n) not in known]
-    head = "## Missing and mismatched pairs"
+    head = f"{ctx.heading}# Missing and mismatched pairs"
     return head + "\n\n" + (markdown_table(["task", "run", "state"], rows) if rows else "Every pair of the grid has results.")
 
 
-def conclusion(previous: str | None) -> str:
-    """The hand-written conclusion kept from ``previous`` (the old report), or the placeholder."""
+def conclusion(previous: str | None, heading: str = "#", start: str = CONCLUSION_START) -> str:
+    """The hand-written conclusion kept from ``previous`` (the old report), or the placeholder; ``start``: the
+    marker line it follows (each part of the report has its own)."""
     text = CONCLUSION_PLACEHOLDER
-    if previous and CONCLUSION_START in previous and CONCLUSION_END in previous:
-        text = previous.split(CONCLUSION_START, 1)[1].split(CONCLUSION_END, 1)[0].strip()
-    return f"## Conclusion\n\n{CONCLUSION_START}\n{text}\n{CONCLUSION_END}"
+    if previous and start in previous and CONCLUSION_END in previous.split(start, 1)[-1]:
+        text = previous.split(start, 1)[1].split(CONCLUSION_END, 1)[0].strip()
+    return f"{heading}# Conclusion\n\n{start}\n{text}\n{CONCLUSION_END}"
 
 
-def build(results_dir: Path, grid: ablation.Grid, reps: int = 2000, seed: int = 0) -> Path:
+CPU_SECTION = "FetchPush, CPU schedule"
+CPU_CONCLUSION_START = CONCLUSION_START.replace("conclusion:", "conclusion of the CPU schedule:")
+
+
+def cpu_part(ctx: Context, previous: str | None) -> str:
+    """The report of the CPU grid (``experiments/ablation_cpu.json``): its own settings, experiments, curves,
+    probability of improvement, transfer, missing runs and conclusion, under one ``##`` section."""
+    figure = plot_improvement(ctx)
+    return "\n\n".join([
+        f"## {CPU_SECTION}\n\nIts own configuration, not pooled with the GPU grid above: {ctx.grid.description}",
+        settings_section(ctx),
+        "\n\n".join(task_section(ctx, t) for t in ctx.grid.task_names),
+        f"{ctx.heading}# Probability of improvement over E0\n\n"
+        + (f"![probability of improvement, CPU schedule]({figure.name})" if figure else "No pair with E0 has results yet."),
+        transfer_section(ctx),
+        missing_section(ctx),
+        conclusion(previous, ctx.heading, CPU_CONCLUSION_START),
+    ])  # fmt: skip
+
+
+def build(
+    results_dir: Path,
+    grid: ablation.Grid,
+    reps: int = 2000,
+    seed: int = 0,
+    cpu: tuple[Path, ablation.Grid] | None = None,
+) -> Path:
     """Writes ``results_dir/REPORT.md`` and its PNG figures from the result files; returns the report's path.
 
-    Figures of an earlier build are removed first, so none outlives its run.
+    ``cpu``: the results folder and grid of the study at the CPU schedule, reported in its own section after the
+    GPU grid's. Figures of an earlier build are removed first, so none outlives its run.
     """
     folder = Path(results_dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -649,6 +738,10 @@ def build(results_dir: Path, grid: ablation.Grid, reps: int = 2000, seed: int = 
         missing_section(ctx),
         conclusion(previous),
     ]
+    if cpu is not None:
+        cpu_dir, cpu_grid = cpu
+        sections.append(cpu_part(Context(cpu_grid, load_runs(cpu_dir), folder, reps, seed, heading="##",
+                                         prefix="cpu_"), previous))  # fmt: skip
     path.write_text("\n\n".join(sections) + "\n")
     return path
 
@@ -658,15 +751,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
     p.add_argument("--results-dir", default=str(ablation.RESULTS), help="the ablation's results (default: %(default)s)")
     p.add_argument("--grid", default=str(ablation.GRID), help="the grid file (default: %(default)s)")
+    p.add_argument("--cpu-grid", default=str(ablation.CPU_GRID),
+                   help="the grid file of the CPU schedule's study, reported in its own section (default: %(default)s)")
+    p.add_argument("--cpu-results-dir", default=str(ablation.RESULTS.parent / ablation.CPU_GRID.stem),
+                   help="its results (default: %(default)s)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: %(default)s)")
     args = p.parse_args(argv)
     try:
         grid = ablation.load_grid(Path(args.grid))
+        cpu_grid = ablation.load_grid(Path(args.cpu_grid))
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
-    print(f"{PROG}: wrote {build(Path(args.results_dir), grid, args.reps, args.seed)}")
+    cpu = (Path(args.cpu_results_dir), cpu_grid)
+    print(f"{PROG}: wrote {build(Path(args.results_dir), grid, args.reps, args.seed, cpu)}")
     return 0
 
 

@@ -471,15 +471,16 @@ def test_report_table_matches_hand_computation(fabricated):
     assert margin > 0.015 and (low, high) == pytest.approx((0.4, 0.8667), abs=1e-4)  # inside [min, max]
     e1 = table_row(text, "### FetchPush", "E1")
     assert e1[3] == f"{middle_three_mean(np.array(E1_FINAL)):.3f} [{low:.3f}, {high:.3f}]" == "0.533 [0.400, 0.867]"
-    assert e1[5:8] == ["3", f"{3 * STEPS_PER_EPOCH:,}", "5,025"]  # 90% at epoch 3; median SPS over 4 epochs
-    assert e1[8:10] == ["4.0 min", "280,325 |"]
+    # 90% at epoch 3, 60 s an epoch; median SPS over 4 epochs
+    assert e1[5:9] == ["3", f"{3 * STEPS_PER_EPOCH:,}", "3.0 min", "5,025"]
+    assert e1[9:11] == ["4.0 min", "280,325 |"]
     e0 = table_row(text, "### FetchPush", "E0")
     low, high, _ = exact_bootstrap_interval(E0_FINAL, middle_three_mean)
     assert e0[3] == f"0.200 [{low:.3f}, {high:.3f}]"
     assert e0[4] == "0.300 [{:.3f}, {:.3f}] @ 0.07 m".format(
         *exact_bootstrap_interval(np.array(E0_FINAL) + 0.1, middle_three_mean)[:2]
     )
-    assert e0[5:7] == ["not reached", "not reached"]
+    assert e0[5:8] == ["not reached", "not reached", "not reached"]
     # P(E1 > E0): 24 of the 25 seed pairs won and one tie (0.4 vs 0.4) counted half
     assert "P(E1 > E0) = 0.960 [" in text
     assert "E1 vs E0: final success IQM 0.533 [0.400, 0.867] vs 0.200 [" in text
@@ -583,3 +584,50 @@ def test_tiny_pointreach_grid_end_to_end(tmp_path):
     assert (results / "attention_PointReach_E2.png").stat().st_size > 0
     assert "| gen-E0 | [-1.0, 0.0, -1.0, 1.0] |" in text
     assert "Every pair of the grid has results." in text
+
+
+def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
+    cpu_grid = ablation.load_grid(ablation.CPU_GRID)
+    assert cpu_grid.seed_runs and cpu_grid.task_names == ["FetchPush"]
+    cpu_results = tmp_path / "cpu"
+    finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7}
+    for (name, seed), final in finals.items():
+        job = next(j for j in ablation.jobs(cpu_grid) if (j.name, j.seed) == (name, seed))
+        folder = job.folder(cpu_results)
+        folder.mkdir(parents=True)
+        rows = [{"epoch": e, "seed": 0, report.SUCCESS: final * e / 2, runlog.STEP_KEY: 8000 * e,
+                 "time/sps": 1000.0 + 100 * seed, "time/wall_s": 10.0 * e} for e in (1, 2)]  # fmt: skip
+        (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+        config = cfg.to_dict(ablation.resolve(job))
+        if (name, seed) == ("E2", 1):
+            config["batch_size"] = 128
+        (folder / run.CONFIG_FILE).write_text(json.dumps(config))
+        summary = report.summarize(rows, {"params": {"total": 280_325}, "compile_s": 10.0, "device": "cpu"})
+        report.write_summary(folder / run.SUMMARY_FILE, summary)
+        (folder / ablation.TRANSFER_FILE).write_text(json.dumps({
+            "env": "FetchPush", "epoch": 2, "episodes": 100, "seed": 0, "runs": ["seed 0"],
+            "mjx": {"success": [final], "mean": final, "physics": "mujoco-c"},
+            "gymnasium": {"success": [final - 0.1], "mean": final - 0.1, "env_id": "FetchPush-v4"},
+        }))  # fmt: skip
+    pooled = ablation_report.load_runs(cpu_results)
+    e0 = pooled["FetchPush", "E0"]
+    assert sorted(e0.seed_configs) == [0, 1, 2] and e0.summary["seeds"] == 3
+    np.testing.assert_allclose(e0.final(report.SUCCESS), [0.2, 0.5, 0.8])
+    assert e0.summary["sps_median"] == pytest.approx(1100.0)
+    np.testing.assert_allclose(e0.transfer["gymnasium"]["success"], [0.1, 0.4, 0.7])
+    gpu_results = tmp_path / "gpu"
+    previous = gpu_results / ablation_report.REPORT
+    gpu_results.mkdir()
+    previous.write_text(f"{ablation_report.CPU_CONCLUSION_START}\nKept.\n{ablation_report.CONCLUSION_END}\n")
+    text = ablation_report.build(gpu_results, ablation.load_grid(), reps=200, cpu=(cpu_results, cpu_grid)).read_text()
+    cpu_text = text.split(f"## {ablation_report.CPU_SECTION}", 1)[1]
+    row = table_row(cpu_text, "### FetchPush", "E0")
+    assert row[1] == "3" and row[3].startswith("0.500 [")  # the mean of three (IQM trims none of 3)
+    assert table_row(cpu_text, "### FetchPush", "E2")[1] == "2"
+    missing = cpu_text.split("Missing and mismatched pairs", 1)[1]
+    assert "| FetchPush | E0/seed3 | not run |" in missing and "| FetchPush | E0/seed0 |" not in missing
+    assert "| FetchPush | E2/seed1 | made with another config than the grid's: batch_size" in missing
+    assert "| FetchPush | E1/seed0 | not run |" in missing
+    assert (gpu_results / "cpu_curves_FetchPush.png").is_file()
+    assert cpu_text.count("### Conclusion") == 1 and "Kept." in cpu_text
+    assert "Kept." not in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]  # the GPU grid's conclusion is apart

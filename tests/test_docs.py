@@ -45,7 +45,8 @@ def test_every_block_is_used_by_some_doc():
 def test_ablation_report_equals_what_the_committed_results_give(tmp_path):
     results = tmp_path / "ablation"
     shutil.copytree(ablation.RESULTS, results)
-    report.build(results, ablation.load_grid())
+    cpu_results = ablation.RESULTS.parent / ablation.CPU_GRID.stem
+    report.build(results, ablation.load_grid(), cpu=(cpu_results, ablation.load_grid(ablation.CPU_GRID)))
     committed = (ablation.RESULTS / report.REPORT).read_text()
     assert (results / report.REPORT).read_text() == committed, f"experiments/results/ablation/REPORT.md: {FIX}"
 
