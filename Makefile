@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv fidelity ablation ablation-report docs gpu-bundle
+.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,32 @@ $(REF_VENV)/bin/python:
 	$(REF_VENV)/bin/pip install -q mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2
 
 reference-venv: $(REF_VENV)/bin/python
+
+# The peers' side environment: the original envs (as .venv-ref) with PyTorch (CPU) and Stable-Baselines3.
+PEERS_VENV ?= .venv-peers
+$(PEERS_VENV)/bin/python:
+	$(PY) -m venv $(PEERS_VENV)
+	$(PEERS_VENV)/bin/pip install -q --upgrade pip
+	$(PEERS_VENV)/bin/pip install -q mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 torch==2.13.0 \
+		stable-baselines3==2.9.2 sb3-contrib==2.9.0
+
+peers-venv: $(PEERS_VENV)/bin/python
+
+# Stable-Baselines3 on the original tasks, one job at a time (docs/BENCHMARKS.md): PEER_RUNS algo:env, PEER_SEEDS.
+PEER_RUNS ?= ddpg:FetchReach-v4 ddpg:FetchPush-v4 tqc:FetchPush-v4
+PEER_SEEDS ?= 0 1 2
+PEER_SECONDS ?= 600
+peers: peers-venv
+	for run in $(PEER_RUNS); do for seed in $(PEER_SEEDS); do \
+		$(PEERS_VENV)/bin/python experiments/peers/sb3_her.py --algo $${run%%:*} --env $${run#*:} --seed $$seed \
+			--max-seconds $(PEER_SECONDS) --out experiments/results/peers/sb3_$${run%%:*}_$${run#*:}_seed$${seed}_cpu.json \
+			|| exit 1; done; done
+
+# Scripted push, grasp and strike episodes from the original's starts on a physics, against the original
+# (docs/FIDELITY.md, "Scripted controllers"); SCRIPTED_IMPL=c or warp (warp: 15-20 min on 2 cores).
+SCRIPTED_IMPL ?= c
+scripted-transfer: install
+	$(BIN)/python -m experiments.scripted_transfer --out experiments/results --impl $(SCRIPTED_IMPL)
 
 reference: reference-venv install
 	$(REF_VENV)/bin/python experiments/reference/generate.py --out-dir tests/data

@@ -4,10 +4,10 @@
         --points 16x40x256 32x80x256x5 --seeds 0 [--target 0.9] [--time-limit 600]
 
 Each point ``NxUxB[xC]`` is a schedule of the unchanged E0 algorithm (uniform
-HER, future k = 4, the baselines MLP and DDPG, a buffer of 1e6 transitions): N
+HER, future k = 4, the baselines MLP and DDPG): N
 envs, U updates of batch B per cycle of N x 50 new transitions, C cycles per
 epoch (default ``--cycles``), ``--eval-episodes`` test episodes after every
-epoch. Every (point, seed) runs as one fresh ``phes_jax.run`` process with the
+epoch, a buffer of ``--capacity`` transitions (E0's 1e6 by default). Every (point, seed) runs as one fresh ``phes_jax.run`` process with the
 compilation cache off (``experiments.bench_run.timed_run``) and
 ``--until-success TARGET``, so the process ends after the first epoch whose
 evaluation reaches the target: its wall clock, compile included, is the time
@@ -72,14 +72,16 @@ def ratio(point: dict[str, int]) -> float:
     return point["updates_per_cycle"] * point["batch_size"] / (point["num_envs"] * EPISODE_STEPS)
 
 
-def run_args(task: str, point: dict[str, int], seed: int, eval_episodes: int, epochs: int) -> list[str]:
+def run_args(
+    task: str, point: dict[str, int], seed: int, eval_episodes: int, epochs: int, capacity: int = CAPACITY
+) -> list[str]:
     """The ``phes_jax.run`` arguments of one (point, seed): E0 at that schedule, one seed."""
     return [
         "--exp", "E0", "--env", task, "--size", "full", "--seeds", "1", "--seed", str(seed),
         "--num-envs", str(point["num_envs"]), "--updates", str(point["updates_per_cycle"]),
         "--batch-size", str(point["batch_size"]), "--cycles", str(point["cycles_per_epoch"]),
         "--eval-episodes", str(eval_episodes), "--epochs", str(epochs), "--checkpoint-every", str(epochs),
-        "--set", f"replay.capacity={CAPACITY}", "--progress", "epoch",
+        "--set", f"replay.capacity={capacity}", "--progress", "epoch",
     ]  # fmt: skip
 
 
@@ -87,7 +89,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
     """Trains one (point, seed) to the target (or the limits), plays it on both envs; returns its row."""
     steps_per_epoch = point["num_envs"] * EPISODE_STEPS * point["cycles_per_epoch"]
     epochs = math.ceil(args.max_env_steps / steps_per_epoch)
-    argv = run_args(args.task, point, seed, args.eval_episodes, epochs)
+    argv = run_args(args.task, point, seed, args.eval_episodes, epochs, args.capacity)
     argv += ["--until-success", str(args.target), "--time-limit", str(args.time_limit)]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "run"
@@ -109,6 +111,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
     return {
         "point": point_name(point),
         **point,
+        "capacity": args.capacity,
         "ratio": ratio(point),
         "seed": seed,
         "eval_episodes": args.eval_episodes,
@@ -134,10 +137,10 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
 def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of the rows: schedule, sampled per new transition, wall clock and env steps to the target,
     and the success of the policy played afterwards on both envs."""
-    header = ["envs x updates x batch x cycles", "sampled / new", "seed", "wall clock to target (s)",
+    header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
               "env steps", "env steps/s", "played: project", "played: original"]  # fmt: skip
     body = [
-        [r["point"], f"{r['ratio']:.1f}", str(r["seed"]),
+        [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]),
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", f"{r['played_mjx']:.2f}", f"{r['played_original']:.2f}"]
         for r in rows
@@ -162,6 +165,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                    help="episodes played on each env after training (default 100)")
     p.add_argument("--original-python", default=evaluate.DEFAULT_ORIGINAL_PYTHON,
                    help="python of the side environment with the original envs (make reference-venv)")
+    p.add_argument("--capacity", type=run.number(int, 1), default=CAPACITY,
+                   help=f"replay buffer capacity in transitions (default {CAPACITY:.0e})")
     p.add_argument("--tag", default="cpu", help="suffix of the file name (the machine)")
     args = p.parse_args(argv)
     points = [parse_point(text, args.cycles) for text in args.points]
@@ -173,7 +178,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     for point in points:
         for seed in args.seeds:
             row = measure(args, point, seed)
-            data["rows"] = [r for r in data["rows"] if (r["point"], r["seed"]) != (row["point"], row["seed"])] + [row]
+            key = (row["point"], row["capacity"], row["seed"])
+            data["rows"] = [r for r in data["rows"] if (r["point"], r["capacity"], r["seed"]) != key] + [row]
             args.out.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(data, indent=1) + "\n")
             print(table([row]).splitlines()[-1], flush=True)

@@ -24,8 +24,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import re
+import statistics
 import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -572,6 +574,81 @@ def policy_transfer(ctx: Context) -> str:
     return with_notes(table, trained)
 
 
+def cpu_schedule(ctx: Context) -> str:
+    """The CPU schedule sweep: wall clock and env steps to 90% of E0 per schedule (``experiments.cpu_schedule``)."""
+    from experiments import cpu_schedule as sweep  # its table
+
+    rows = []
+    for r in ctx.records("cpu_schedule_*.json"):
+        loads = [row["load_average_1_5_15_before"][0] for row in r.data["rows"]]
+        note = (f"`{r.file}`: {r.data['task']}, {r.data['cpu_count']} CPU cores, load average before the runs "
+                f"{span(loads, 1)}; each run played afterwards for {r.data['rows'][0]['played_episodes']} episodes "
+                "on both envs.")  # fmt: skip
+        rows.append(with_notes(sweep.table(r.data["rows"]), [note]))
+    return "\n\n".join(rows) or none_yet("cpu_schedule_*.json", "python -m experiments.cpu_schedule")
+
+
+def peer_runs(ctx: Context) -> dict[tuple[str, str], list[Record]]:
+    """The peers' runs (``experiments/peers/sb3_her.py``) by ``(library and algorithm, task)``."""
+    found: dict[tuple[str, str], list[Record]] = {}
+    for r in ctx.records("peers/*.json"):
+        name = f"{r.data['library'].split(',')[0]} {r.data['algo'].upper()} + HER"
+        found.setdefault((name, r.data["env"].split("-")[0]), []).append(r)
+    return found
+
+
+def to_target(records: Sequence[Record], wall: Callable[[Record], float | None], steps: Callable[[Record], Any]) -> list[str]:
+    """Cells of runs to 90%: the median wall clock over the seeds (``-`` where half or more did not reach it), each
+    seed's, and each seed's env steps."""
+    walls = [wall(r) for r in records]
+    median = statistics.median(math.inf if w is None else w for w in walls)  # a run that never reached it: last
+    median = num(median if math.isfinite(median) else None)
+    each = " / ".join("not in time" if w is None else num(w) for w in walls)
+    return [median, each, " / ".join("-" if w is None else num(steps(r)) for r, w in zip(records, walls))]
+
+
+def peers(ctx: Context) -> str:
+    """The project against Stable-Baselines3 on the same CPU: wall clock from process start to the first
+    evaluation at 90% success, FetchReach and FetchPush."""
+    rows: list[tuple[Record, list[str]]] = []
+    for r in ctx.records("cpu_schedule_*.json"):
+        by_point: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        for row in r.data["rows"]:
+            by_point.setdefault((row["point"], row["capacity"]), []).append(row)
+        for (point, capacity), runs in by_point.items():
+            if len(runs) >= 3:
+                cells = to_target([Record(r.file, x) for x in runs], lambda x: x.data["wall_to_target_s"],
+                                  lambda x: x.data["env_steps"])  # fmt: skip
+                what = f"phes_jax E0 ({r.data['rows'][0]['physics']}), {point}, buffer {capacity:.0e}"
+                rows.append((r, [r.data["task"], what.replace("+0", ""), *cells]))
+    for (name, task), records in sorted(peer_runs(ctx).items()):
+        cells = to_target(records, lambda x: x.data["wall_to_target_s"], lambda x: x.data["env_steps_to_target"])
+        rows.append((records[0], [task, f"{name} (seeds {', '.join(str(x.data['seed']) for x in records)})", *cells]))
+    header = ["task", "run", "median wall clock to 90% (s)", "each seed (s)", "env steps to 90%"]
+    return tabled(ctx, header, rows, none_yet("peers/*.json", "make peers"))
+
+
+def ablation_cpu(ctx: Context) -> str:
+    """The CPU schedule's study: final success per experiment (IQM over its one-seed runs) and its curves."""
+    from experiments import ablation, report  # the report's statistics (rliable)
+
+    folder = ctx.results / ablation.CPU_GRID.stem
+    grid = ablation.load_grid(ablation.CPU_GRID)
+    runs = report.load_runs(folder)
+    report_link = ctx.link(ctx.results / "ablation" / report.REPORT)
+    cells = []
+    for exp in grid.experiments:
+        r = runs.get((grid.task_names[0], exp))
+        cells.append("not run" if r is None else f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({r.summary['seeds']} seeds)")
+    figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
+    text = (
+        f"The same study on a CPU, at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds, one run "
+        "each): final eval success, interquartile mean over seeds [95% stratified-bootstrap interval]; the "
+        f"[report]({report_link}) has the rest (section \"{report.CPU_SECTION}\")."
+    )
+    return with_notes(text, [markdown_table(["task", *grid.experiments], [[grid.task_names[0], *cells]]), *figures])
+
+
 # ---------------------------------------------------------------- README
 
 
@@ -670,6 +747,9 @@ def ablation_results(ctx: Context) -> str:
 
 BLOCKS: dict[str, Callable[[Context], str]] = {
     "ablation": ablation_results,
+    "ablation-cpu": ablation_cpu,
+    "cpu-schedule": cpu_schedule,
+    "peers": peers,
     "headline": headline,
     "env-speed": env_speed,
     "env-presets": env_presets,
