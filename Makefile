@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
+.PHONY: install test test-fidelity test-quick run run-push evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -27,6 +27,11 @@ test-quick: install reference-venv
 # (experiments/presets/cpu.json; its wall clock: docs/BENCHMARKS.md); on a CUDA GPU, MJX-Warp and the full preset.
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
+
+# FetchPush until its first evaluation at 90% eval success (at most the preset's epochs); without a GPU at its
+# CPU schedule (experiments/presets/cpu.json, then cpu_FetchPush.json; docs/TRAINING.md), on a GPU at the preset's.
+run-push: install
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)
 
 # A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME
 evaluate: install reference-venv

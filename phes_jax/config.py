@@ -483,6 +483,17 @@ def load_preset(name: str) -> dict[str, Any]:
         raise ConfigError(f"preset {path} is not valid JSON: {e}") from e
 
 
+def cpu_preset(env: str) -> dict[str, Any]:
+    """The CPU default of ``env``: ``cpu.json``, then the task's own ``cpu_<env>.json`` where there is one.
+
+    Raises:
+      ConfigError: an unreadable preset file.
+    """
+    task = PRESET_DIR / f"{CPU_PRESET}_{env}.json"
+    base = load_preset(CPU_PRESET)
+    return merge(base, load_preset(str(task))) if task.is_file() else base
+
+
 def merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
     """``base`` with ``overlay`` applied; nested mappings merge key by key."""
     out = dict(base)
@@ -604,6 +615,7 @@ def key_help(defaults: Mapping[str, Any]) -> list[tuple[str, Any, bool, str]]:
 
 __all__ = [
     "CPU_PRESET",
+    "cpu_preset",
     "EXPERIMENTS",
     "PRESET_DIR",
     "STATIC_KEYS",

@@ -133,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
         f"{keys}\n\n"
         f"CPU default: without a GPU (--size auto) the preset is scaled down by {cfg.PRESET_DIR / 'cpu.json'}:\n"
         f"  {json.dumps(cpu)}\n"
+        + "".join(
+            f"and for {path.stem.split('_', 1)[1]} then by {path}:\n  {json.dumps(cfg.load_preset(str(path)))}\n"
+            for path in sorted(cfg.PRESET_DIR.glob(f"{cfg.CPU_PRESET}_*.json"))
+        )
     )
     p = Parser(
         prog=f"python -m {PROG}",
@@ -395,7 +399,11 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
         return cfg.from_dict(saved)
     data = cfg.load_preset(args.exp or "E0")
     if args.size == "cpu" or (args.size == "auto" and _on_cpu()):
-        data = cfg.merge(data, cfg.load_preset(cfg.CPU_PRESET))
+        env = args.env or data["env"]
+        for item in args.sets:
+            key, value = cfg.parse_assignment(item)
+            env = value if key == "env" else env
+        data = cfg.merge(data, cfg.cpu_preset(env))
     for flag in given:
         data = cfg.set_key(data, FLAGS[flag], getattr(args, flag))
     for item in args.sets:

@@ -30,6 +30,26 @@ def test_every_preset_is_valid_and_round_trips(name):
         assert {k for k, _ in cfg.flatten(data)} >= cfg.STATIC_KEYS | cfg.TRACED_KEYS
 
 
+def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_task(monkeypatch):
+    from phes_jax import run
+
+    base = cfg.load_preset(cfg.CPU_PRESET)
+    push = cfg.cpu_preset("FetchPush")
+    own = cfg.load_preset(str(cfg.PRESET_DIR / f"{cfg.CPU_PRESET}_FetchPush.json"))
+    assert push == cfg.merge(base, own) and push != base
+    assert push["replay"]["capacity"] == base["replay"]["capacity"]  # what the task's file leaves to the default
+    assert cfg.cpu_preset("FetchReach") == base  # no file of its own
+    monkeypatch.setattr(run, "_on_cpu", lambda: True)
+    for argv in (["--env", "FetchPush"], ["--set", "env=FetchPush"]):
+        config = run.resolve_config(run.build_parser().parse_args(argv), None)
+        assert (config.num_envs, config.updates_per_cycle, config.eval_episodes) == (
+            own["num_envs"], own["updates_per_cycle"], own["eval_episodes"])
+    reach = run.resolve_config(run.build_parser().parse_args(["--env", "FetchReach"]), None)
+    assert reach.num_envs == base["num_envs"]
+    full = run.resolve_config(run.build_parser().parse_args(["--env", "FetchPush", "--size", "full"]), None)
+    assert full.num_envs == cfg.load_preset("E0")["num_envs"]
+
+
 def test_ablation_presets_differ_only_in_replay_and_network_kind():
     flat = {name: dict(cfg.flatten(cfg.load_preset(name))) for name in ("E0", "E1", "E2", "E3")}
     kinds = {"E1": ("phes", "mlp"), "E2": ("her", "attention"), "E3": ("phes", "attention")}
