@@ -63,6 +63,8 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 import envs
 from envs.fetch import TASKS as FETCH_TASKS
 from phes_jax import config as cfg
@@ -649,6 +651,23 @@ def check_estimates(done: Sequence[Job], results_dir: Path, profile: cost.Profil
     return [f"{PROG}: {checked} done pair(s) on {profile.device} checked against the cost model", *lines]
 
 
+def measured_timing(job: Job, results_dir: Path) -> tuple[float, float] | None:
+    """``(compile seconds, seconds per epoch)`` of a one-seed run, the median over the committed runs of its other
+    seeds with the same config; None when there is none (or ``job`` is no one-seed run)."""
+    if job.seed is None:
+        return None
+    planned = {k: v for k, v in cfg.to_dict(resolve(job)).items() if k != "seed"}
+    timings = []
+    for summary_file in sorted(job.folder(results_dir).parent.glob(f"{SEED_FOLDER}*/{run.SUMMARY_FILE}")):
+        saved = json.loads((summary_file.parent / run.CONFIG_FILE).read_text())
+        if {k: v for k, v in saved.items() if k != "seed"} == planned:
+            summary = json.loads(summary_file.read_text())
+            timings.append((summary["compile_s"], (summary["wall_time_s"] - summary["compile_s"]) / summary["epochs"]))
+    if not timings:
+        return None
+    return float(np.median([t[0] for t in timings])), float(np.median([t[1] for t in timings]))
+
+
 def run_budget(
     grid: Grid,
     selected: Sequence[Job],
@@ -657,7 +676,8 @@ def run_budget(
     transfer: Transfer | None,
 ) -> int:
     """``--budget``: the owed pairs, in the grid's order, that fit the minutes by the cost model, or without one
-    (``--cost-profile none``) as many as the minutes last (see ``main``)."""
+    (``--cost-profile none``) as many as the minutes last, the plan estimated where the same experiment's runs of
+    other seeds have results (``measured_timing``) (see ``main``)."""
     runs_dir, results_dir = Path(args.runs_dir), Path(args.results_dir)
     started = time.monotonic()
     profile = None
@@ -675,7 +695,9 @@ def run_budget(
             continue
         config = resolve(job)
         timing = (0.0, 0.0)
-        if profile is not None:
+        if profile is None:
+            timing = measured_timing(job, results_dir) or timing
+        else:
             try:
                 timing = cost.compile_seconds(profile, job.exp), cost.epoch_seconds(profile, job.exp, config)
             except cost.CostError as e:
@@ -686,11 +708,11 @@ def run_budget(
     shares = budget_shares(owed, args.budget)
     source = "no cost model: the owed pairs in order while the minutes last" if profile is None else (
         f"{profile.path.name}, {profile.device}")
-    print(f"{PROG}: budget {args.budget:g} GPU min ({source}):")
+    print(f"{PROG}: budget {args.budget:g} {'GPU min' if profile is not None else 'min of wall clock'} ({source}):")
     for share in shares:
         plan = (
             f"epochs {share.done + 1}-{share.done + share.epochs} of {share.total}"
-            + (f", {share.minutes:.1f} min" if profile is not None else " (no estimate)")
+            + (f", {share.minutes:.1f} min" if share.minutes else " (no estimate)")
             if share.epochs else "results to collect" if share.runs else "waits (no epoch fits)"
         )
         print(f"  {share.job.task:<18} {share.job.label:<15} {plan}"

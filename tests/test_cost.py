@@ -231,3 +231,22 @@ def test_budget_without_a_cost_model_runs_the_owed_pairs_in_order_until_one_runs
     assert "FetchPush          E0              after epoch 3 of 20" in owed
     assert "FetchSlide         E2              after epoch 0 of 20" in owed and "FetchSlide         E0" in owed
     assert "paused after epoch 3" in out
+
+
+def test_a_one_seed_run_is_estimated_from_its_other_seeds_runs_with_the_same_config(tmp_path):
+    grid = ablation.parse_grid({"seeds": 3, "seed_runs": True, "experiments": ["E0", "E2"],
+                                "tasks": {"FetchPush": {"num_envs": 16, "epochs": 10}}})  # fmt: skip
+    jobs = {(j.name, j.seed): j for j in ablation.jobs(grid)}
+    for (name, seed), (compile_s, wall_s, change) in {
+        ("E0", 0): (20.0, 320.0, {}), ("E0", 2): (30.0, 430.0, {}), ("E2", 0): (50.0, 5000.0, {"batch_size": 64}),
+    }.items():
+        job = jobs[name, seed]
+        write_results(job, job.folder(tmp_path), {**cfg.to_dict(ablation.resolve(job)), **change}, epochs=10)
+        summary_file = job.folder(tmp_path) / "summary.json"
+        summary = json.loads(summary_file.read_text())
+        summary_file.write_text(json.dumps({**summary, "compile_s": compile_s, "wall_time_s": wall_s}))
+    # E0 seed 1: the median of (20 s, 30 s) to compile and of (30 s, 40 s) an epoch
+    assert ablation.measured_timing(jobs["E0", 1], tmp_path) == pytest.approx((25.0, 35.0))
+    assert ablation.measured_timing(jobs["E2", 1], tmp_path) is None  # its only sibling ran another config
+    assert ablation.measured_timing(ablation.jobs(ablation.parse_grid(
+        {"seeds": 3, "experiments": ["E0"], "tasks": {"FetchPush": {}}}))[0], tmp_path) is None  # vmapped seeds
