@@ -6,6 +6,7 @@ the same for 1 or 64 worlds, so the replays run every episode of a task in
 one vmapped rollout (``fidelity.run_task``).
 """
 
+import copy
 import functools
 
 import jax
@@ -209,6 +210,62 @@ def test_scripted_push_and_grasp_land_where_the_original_does():
     assert push["object_final"] <= 0.02, push
     grasp = fidelity.compare(warp_env("FetchPickAndPlace"), arrays, warp_run("FetchPickAndPlace"))["grasp"]
     assert grasp["lift_ref"] > 0.05 and grasp["lift"] > 0.05 and grasp["object_final"] <= 0.02, grasp
+
+
+def test_scripted_slide_strike_lands_where_the_original_does():
+    """The recorded strike ends within 20 mm of the original's after a slide of half a metre, and the resting
+    puck stays put in the free-space runs (on one table contact it crept 7.5 mm there)."""
+    arrays, _ = reference()
+    dev = fidelity.compare(warp_env("FetchSlide"), arrays, warp_run("FetchSlide"))
+    assert dev["strike"]["object_moved_ref"] > 0.2 and dev["strike"]["object_moved"] > 0.2
+    assert dev["strike"]["object_final"] <= 0.02, dev["strike"]
+    for name in ("free_random", "free_sine"):
+        assert dev[name]["object_moved"] < 1e-5 and dev[name]["grip_max"] <= FREE_SPACE_VS_ORIGINAL, dev[name]
+
+
+def puck_contacts(m: mujoco.MjModel, qpos: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
+    """MJX-Warp's contacts at ``qpos`` of the Slide model ``m``: ``{(geom, geom): [n, 3] normals}``, names sorted."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mx, dx = physics.place(m, d, "warp", worlds=1)
+    c = jax.jit(lambda x: physics.forward(mx, x))(dx)._impl
+    n = int(np.asarray(c.nacon)[0])
+    out = {}
+    for geoms, frame in zip(np.asarray(c.contact__geom)[:n], np.asarray(c.contact__frame)[:n]):
+        key = tuple(sorted(m.geom(int(g)).name for g in geoms))
+        out[key] = np.concatenate([out.get(key, np.zeros((0, 3))), frame[:1]])
+    return out
+
+
+def test_a_finger_edge_pushes_the_puck_towards_its_axis():
+    """A finger's front-outer edge pressed into the puck's side, the puck's centre 30 degrees off the front face's
+    normal: one contact whose normal points along the line from the edge to the puck's axis (the original's
+    libccd contact), where MJX-Warp's multicontact gives two with a face's normal; the resting puck stands on
+    four table contacts."""
+    env = warp_env("FetchSlide")
+    m, fm = env.fm.mj_model, env.fm
+    d = mujoco.MjData(m)
+    d.qpos[:] = fm.qpos0
+    mujoco.mj_forward(m, d)
+    finger = m.geom("robot0:r_gripper_finger_link").id
+    axes = d.geom_xmat[finger].reshape(3, 3)
+    front, outer = axes[:, 2] * np.sign(axes[0, 2]), axes[:, 1] * np.sign(axes[1, 1])  # world +x, +y faces
+    half = m.geom_size[finger]
+    edge = d.geom_xpos[finger] + front * half[2] + outer * half[1]
+    towards = np.cos(np.radians(30)) * front[:2] + np.sin(np.radians(30)) * outer[:2]
+    towards /= np.linalg.norm(towards)
+    qpos = fm.qpos0.copy()
+    qpos[fm.object_qpos_adr : fm.object_qpos_adr + 3] = [*(edge[:2] + 0.0245 * towards), fm.height_offset]
+
+    pair = ("object0", "robot0:r_gripper_finger_link")
+    ours = puck_contacts(m, qpos)
+    assert len(ours[pair]) == 1
+    assert np.degrees(np.arccos(abs(ours[pair][0, :2] @ towards))) < 6.0, ours[pair]
+    assert len(ours[("object0:base", "table0")]) == 4
+    multi = copy.deepcopy(m)
+    multi.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    native = puck_contacts(multi, qpos)[pair]
+    assert len(native) == 2 and np.degrees(np.arccos(abs(native[0, :2] @ towards))) > 25.0, native
 
 
 @pytest.mark.parametrize("task", ["FetchPush", "FetchPickAndPlace"])

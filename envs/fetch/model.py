@@ -3,8 +3,8 @@
 Everything here happens once, at env construction, on the CPU with plain
 MuJoCo: load the task MJCF (``assets/``), give the Slide puck the shape the
 physics implementation collides (the original's cylinder on MuJoCo C and MJX-Warp, a
-convex prism mesh on MJX-JAX, which has no cylinder-box collision; on MJX-Warp the
-fingers meet it through :func:`side_capsule`), apply the
+convex prism mesh on MJX-JAX, which has no cylinder-box collision; on MJX-Warp its
+contacts are set up by :func:`warp_puck_contacts`), apply the
 physics options of the config, look up every id, and replay the original's
 ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get the initial
 state that every reset starts from. :func:`bounds` sizes MJX-Warp's contact
@@ -54,7 +54,6 @@ PAIR_CONTACTS = {
     frozenset({_G.mjGEOM_PLANE, _G.mjGEOM_MESH}): 4,
     frozenset({_G.mjGEOM_BOX, _G.mjGEOM_CYLINDER}): 4,
     frozenset({_G.mjGEOM_BOX, _G.mjGEOM_MESH}): 4,
-    frozenset({_G.mjGEOM_BOX, _G.mjGEOM_CAPSULE}): 2,
 }
 
 
@@ -137,7 +136,7 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
             if "object0" in (pair.geomname1, pair.geomname2):
                 pair.margin = 0.0  # MJX-JAX collides meshes without margins
     if xml == "slide.xml" and physics.impl == "warp" and physics.puck == "cylinder":
-        side_capsule(spec)
+        warp_puck_contacts(spec)
     if not physics.floor_contact:
         for pair in list(spec.pairs):
             if {pair.geomname1, pair.geomname2} == {"object0", "floor0"}:
@@ -152,31 +151,34 @@ def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
     return model
 
 
-def side_capsule(spec: mujoco.MjSpec) -> None:
-    """The Slide fingers' pairs moved from the puck to a massless capsule of its radius inside it, flush with
-    its top (its cylindrical part: the puck's lower 15 mm; its lower cap below the table, which it does not
-    collide with).
+def warp_puck_contacts(spec: mujoco.MjSpec) -> None:
+    """The Slide puck's contacts on MJX-Warp: multicontact off for convex pairs, and the puck's table pair moved
+    to a massless box inside it whose bottom face is the puck's and whose corners lie on the rim, on the puck's
+    x and y axes.
 
     slide.xml's ``nativeccd="disable"`` gives MuJoCo C the finger-puck contacts of the original's MuJoCo 3.11
-    (libccd); MJX-Warp ignores the flag, and its own convex contacts of a finger edge on the puck's side
-    (MuJoCo 3.17's) send a struck puck along the finger face's normal. Box-capsule is a primitive pair there
-    (one to two contacts, normals from the capsule's axis), nearer the original's strike
+    (libccd); MJX-Warp ignores the flag, and its convex multicontact (MuJoCo 3.17's) gives a finger edge
+    striking the puck's side two rim contacts with the finger face's normal, so a struck puck goes where the
+    face points. With ``multiccd`` disabled, a box-cylinder pair makes one contact, its normal along the line
+    from the edge to the puck's axis, as the original's. It would leave the puck resting on the table on one
+    contact too; box-box pairs keep their multiple contacts (independent of ``multiccd`` in MuJoCo Warp), and
+    the box's four bottom corners are where the original's rim contacts with the table lie
     (docs/FIDELITY.md, "The Slide strike").
     """
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
     puck = spec.geom("object0")
     radius, half_height = puck.size[0], puck.size[1]
-    body = spec.body("object0")
-    cap = body.add_geom()
-    cap.name = "object0:side"
-    cap.type = mujoco.mjtGeom.mjGEOM_CAPSULE
-    cap.size = [radius, half_height - radius / 2, 0]
-    cap.pos = [0, 0, -radius / 2]
-    cap.mass = 0.0
-    cap.group = 3
-    cap.contype = cap.conaffinity = 0
+    base = spec.body("object0").add_geom()
+    base.name = "object0:base"
+    base.type = mujoco.mjtGeom.mjGEOM_BOX
+    base.size = [radius / np.sqrt(2), radius / np.sqrt(2), half_height]
+    base.quat = [np.cos(np.pi / 8), 0.0, 0.0, np.sin(np.pi / 8)]  # 45 degrees about z: corners on the axes
+    base.mass = 0.0
+    base.group = 3
+    base.contype = base.conaffinity = 0
     for pair in spec.pairs:
-        if pair.geomname2 == "object0" and "finger" in pair.geomname1:
-            pair.geomname2 = "object0:side"
+        if {pair.geomname1, pair.geomname2} == {"object0", "table0"}:
+            pair.geomname1, pair.geomname2 = "object0:base", "table0"
 
 
 def weld_base(spec: mujoco.MjSpec, xml: str) -> None:
