@@ -21,7 +21,6 @@ from envs.base import ConfigError
 from envs.fetch import fidelity
 from tests.conftest import FETCH_TASKS, fetch_env, fetch_run, reference
 
-TABLE_TOP = {"FetchReach": 0.4, "FetchPush": 0.4, "FetchSlide": 0.4, "FetchPickAndPlace": 0.4}
 # the physics the recorded runs are replayed on here
 REPLAYED = ("c", "jax")
 DESIGN_GRIP = {
@@ -301,8 +300,15 @@ def test_random_actions_stay_physical(task, impl):
         table = env.fm.mj_model.geom("table0")
         centre = env.fm.mj_model.body("table0").pos
         over = np.all(np.abs(obj[..., :2] - centre[:2]) < table.size[:2] - 0.03, axis=-1)
-        # never through the table: over the table the object rests on or above its top
-        assert obj[..., 2][over].min() > TABLE_TOP[task] + 0.015
+        # over the table the object rests on its top, where the gripper can press it in: the original's own
+        # objects dip into the table under random actions (FetchSlide's puck 40 mm in one of 256 episodes, 5 mm
+        # in one of 20), so each episode's lowest point is held to the original's per-episode lows
+        lows = np.where(over, obj[..., 2], np.inf).min(axis=1)
+        ref_lows = _ref(task, "random/object_z_low_over_table")
+        assert np.isfinite(lows).all()
+        assert lows.min() > ref_lows.min() - 0.005, (lows.min(), ref_lows.min())
+        # typically at rest on the top: a sunken resting object fails here
+        assert np.median(lows) > np.percentile(ref_lows, 10), (np.median(lows), np.percentile(ref_lows, 10))
         assert obj[..., 2].min() > 0.0
 
 

@@ -33,6 +33,7 @@ DESIGN_INITIAL_GRIP = {
 }
 DESIGN_HEIGHT_OFFSET = {"push": 0.42489, "pick_and_place": 0.42489, "slide": 0.42000}
 N_RESETS = 2000
+N_RANDOM_EPISODES = 256
 T = 50
 DT = 0.04
 GRIPPER_ROT = np.array([1.0, 0.0, 1.0, 0.0])
@@ -114,6 +115,7 @@ def test_task_arrays_have_expected_shapes(ref, meta, task):
                 "obs_layout/object_velp": (6, 3),
                 "obs_layout/object_velr": (6, 3),
                 "random/object_z_min": (),
+                "random/object_z_low_over_table": (N_RANDOM_EPISODES,),
             }
         )
     for seq in SEQUENCES[task]:

@@ -48,6 +48,7 @@ RANDOM_ACTION_SEED = 7  # chosen so the random path stays in free space below z 
 # original's own fingers and object reach, the reference for the MJX stability test.
 N_RANDOM_EPISODES = 256
 RANDOM_EPISODES_SEED = 11
+TABLE_EDGE = 0.03  # an object this close to the table's edge may be tipping off it: not counted as over the table
 FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
 GRIP_SITE = "robot0:grip"
 OBJECT_SITE = "object0"
@@ -256,20 +257,29 @@ def reset_distribution(env, probe):
 
 
 def random_extremes(env, probe):
-    """Finger qpos range (reset states included) and lowest object site z over ``N_RANDOM_EPISODES`` random-action episodes."""
+    """Finger qpos range (reset states included), lowest object site z, and each episode's lowest object site z
+    over the table's top (more than ``TABLE_EDGE`` inside its edges) over ``N_RANDOM_EPISODES`` random-action episodes."""
     rng = np.random.default_rng(RANDOM_EPISODES_SEED)
-    fingers, object_z = [], []
+    table = probe.model.body("table0")
+    centre, half = table.pos[:2].copy(), probe.model.geom_size[table.geomadr[0]][:2] - TABLE_EDGE
+    fingers, object_z, lows = [], [], []
     for i in range(N_RANDOM_EPISODES):
         env.reset(seed=RANDOM_EPISODES_SEED + i)
         fingers.append(probe.finger_qpos())
+        low = probe.object()[2] if probe.has_object else None
         for _ in range(N_STEPS):
             env.step(rng.uniform(-1.0, 1.0, 4))
             fingers.append(probe.finger_qpos())
             if probe.has_object:
-                object_z.append(probe.object()[2])
+                obj = probe.object()
+                object_z.append(obj[2])
+                if np.all(np.abs(obj[:2] - centre) < half):
+                    low = min(low, obj[2])
+        lows.append(low)
     out = {"finger_range": np.array([np.min(fingers), np.max(fingers)])}
     if probe.has_object:
         out["object_z_min"] = np.array(np.min(object_z))
+        out["object_z_low_over_table"] = np.array(lows)
     return out
 
 
@@ -481,6 +491,7 @@ RESET_MEANINGS = {
 RANDOM_MEANINGS = {
     "finger_range": f"[min, max] of both finger joints' qpos, after the reset and each step, over {N_RANDOM_EPISODES} episodes of {N_STEPS} uniform random actions, env.reset(seed={RANDOM_EPISODES_SEED} + i), actions from numpy.random.default_rng({RANDOM_EPISODES_SEED})",
     "object_z_min": "lowest object0 site z over the same episodes",
+    "object_z_low_over_table": f"per episode, the lowest object0 site z (the reset state included) while the site is over the table0 box's top, more than {TABLE_EDGE} m inside its edges (the gripper can press the object into the table)",
 }
 LAYOUT_MEANINGS = {
     "obs": "observation vector after the layout reset and after each of the 5 layout steps",
