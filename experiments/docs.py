@@ -98,7 +98,7 @@ class Context:
         found = []
         for path in sorted(self.results.glob(pattern)):
             rows = path.read_text().splitlines() if path.suffix == ".jsonl" else [path.read_text()]
-            found += [Record(path.name, json.loads(r)) for r in rows if r.strip()]
+            found += [Record(path.relative_to(self.results).as_posix(), json.loads(r)) for r in rows if r.strip()]
         return [r for r in found if not r.data.get("small")]
 
     def link(self, path: Path) -> str:
@@ -122,6 +122,14 @@ def pct(x: float | None) -> str:
 def joined(values: Iterable[float], digits: int) -> str:
     """``values`` with ``digits`` decimals, separated by `` / ``."""
     return " / ".join(num(v, digits) for v in values)
+
+
+def seed_list(seeds: Iterable[int]) -> str:
+    """``seeds 0-2`` for consecutive seeds, else ``seeds 0, 3``; ``seed 0`` for one."""
+    s = sorted(seeds)
+    if len(s) == 1:
+        return f"seed {s[0]}"
+    return f"seeds {s[0]}-{s[-1]}" if s == list(range(s[0], s[-1] + 1)) else f"seeds {', '.join(map(str, s))}"
 
 
 def span(values: Sequence[float], digits: int) -> str:
@@ -580,10 +588,9 @@ def cpu_schedule(ctx: Context) -> str:
 
     rows = []
     for r in ctx.records("cpu_schedule_*.json"):
-        loads = [row["load_average_1_5_15_before"][0] for row in r.data["rows"]]
-        note = (f"`{r.file}`: {r.data['task']}, {r.data['cpu_count']} CPU cores, load average before the runs "
-                f"{span(loads, 1)}; each run played afterwards for {r.data['rows'][0]['played_episodes']} episodes "
-                "on both envs.")  # fmt: skip
+        note = (f"`{r.file}`: {r.data['task']}, {r.data['cpu_count']} CPU cores (`load before`: the 1-minute load "
+                f"average as the run started); each run played afterwards for "
+                f"{r.data['rows'][0]['played_episodes']} episodes on both envs.")  # fmt: skip
         rows.append(with_notes(sweep.table(r.data["rows"]), [note]))
     return "\n\n".join(rows) or none_yet("cpu_schedule_*.json", "python -m experiments.cpu_schedule")
 
@@ -597,35 +604,40 @@ def peer_runs(ctx: Context) -> dict[tuple[str, str], list[Record]]:
     return found
 
 
-def to_target(records: Sequence[Record], wall: Callable[[Record], float | None], steps: Callable[[Record], Any]) -> list[str]:
+def to_target(
+    walls: Sequence[float | None], steps: Sequence[Any], best: Sequence[tuple[float, float]]
+) -> list[str]:
     """Cells of runs to 90%: the median wall clock over the seeds (``-`` where half or more did not reach it), each
-    seed's, and each seed's env steps."""
-    walls = [wall(r) for r in records]
+    seed's (or, for one that did not reach it, its last wall clock and best success: ``best``) and env steps."""
     median = statistics.median(math.inf if w is None else w for w in walls)  # a run that never reached it: last
-    median = num(median if math.isfinite(median) else None)
-    each = " / ".join("not in time" if w is None else num(w) for w in walls)
-    return [median, each, " / ".join("-" if w is None else num(steps(r)) for r, w in zip(records, walls))]
+    each = " / ".join(f"not in {num(end)} (best {b:.2f})" if w is None else num(w) for w, (end, b) in zip(walls, best))
+    return [num(median if math.isfinite(median) else None), each,
+            " / ".join("-" if w is None else num(n) for w, n in zip(walls, steps))]  # fmt: skip
 
 
-def peers(ctx: Context) -> str:
+def peers(ctx: Context, files: bool = True) -> str:
     """The project against Stable-Baselines3 on the same CPU: wall clock from process start to the first
-    evaluation at 90% success, FetchReach and FetchPush."""
-    rows: list[tuple[Record, list[str]]] = []
+    evaluation at 90% success, FetchReach and FetchPush; ``files=False``: without the file column."""
+    rows: list[tuple[str, Record, list[str]]] = []
     for r in ctx.records("cpu_schedule_*.json"):
         by_point: dict[tuple[str, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
             by_point.setdefault((row["point"], row["capacity"]), []).append(row)
         for (point, capacity), runs in by_point.items():
             if len(runs) >= 3:
-                cells = to_target([Record(r.file, x) for x in runs], lambda x: x.data["wall_to_target_s"],
-                                  lambda x: x.data["env_steps"])  # fmt: skip
-                what = f"phes_jax E0 ({r.data['rows'][0]['physics']}), {point}, buffer {capacity:.0e}"
-                rows.append((r, [r.data["task"], what.replace("+0", ""), *cells]))
+                cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
+                                  [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs])  # fmt: skip
+                what = f"phes_jax E0 ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
+                rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
+                                                 *cells]))  # fmt: skip
     for (name, task), records in sorted(peer_runs(ctx).items()):
-        cells = to_target(records, lambda x: x.data["wall_to_target_s"], lambda x: x.data["env_steps_to_target"])
-        rows.append((records[0], [task, f"{name} (seeds {', '.join(str(x.data['seed']) for x in records)})", *cells]))
+        d = [x.data for x in records]
+        cells = to_target([x["wall_to_target_s"] for x in d], [x.get("env_steps_to_target") for x in d],
+                          [(x["evaluations"][-1]["wall_s"], max(e["success"] for e in x["evaluations"])) for x in d])  # fmt: skip
+        rows.append((task, records[0], [task, f"{name}, {seed_list(x['seed'] for x in d)}", *cells]))
+    rows.sort(key=lambda row: TASKS.index(row[0]))
     header = ["task", "run", "median wall clock to 90% (s)", "each seed (s)", "env steps to 90%"]
-    return tabled(ctx, header, rows, none_yet("peers/*.json", "make peers"))
+    return tabled(ctx, header, [(r, cells) for _, r, cells in rows], none_yet("peers/*.json", "make peers"), files)
 
 
 def ablation_cpu(ctx: Context) -> str:
@@ -639,7 +651,8 @@ def ablation_cpu(ctx: Context) -> str:
     cells = []
     for exp in grid.experiments:
         r = runs.get((grid.task_names[0], exp))
-        cells.append("not run" if r is None else f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({r.summary['seeds']} seeds)")
+        n = 0 if r is None else r.summary["seeds"]
+        cells.append("not run" if r is None else f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
     figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
     text = (
         f"The same study on a CPU, at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds, one run "
@@ -750,6 +763,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "ablation-cpu": ablation_cpu,
     "cpu-schedule": cpu_schedule,
     "peers": peers,
+    "peers-summary": lambda ctx: peers(ctx, files=False),
     "headline": headline,
     "env-speed": env_speed,
     "env-presets": env_presets,
