@@ -194,6 +194,14 @@ def test_bad_markers_are_errors(results_root, text, message):
         docs.render(text, docs.Context(results_root, results_root / docs.RESULTS, results_root / "README.md"))
 
 
+def test_runs_to_target_take_the_median_over_seeds_with_misses_counted_as_slowest():
+    walls, steps, best = [30.0, None, 10.0], [300, None, 100], [(30.0, 0.9), (50.0, 0.4), (10.0, 0.95)]
+    assert docs.to_target(walls, steps, best) == ["30", "30 / not in 50 (best 0.40) / 10", "300 / - / 100"]
+    assert docs.to_target([None, None, 10.0], [None, None, 100], [(60.0, 0.1), (70.0, 0.2), (10.0, 0.9)])[0] == "-"
+    assert docs.seed_list([2, 0, 1]) == "seeds 0-2" and docs.seed_list([0, 3]) == "seeds 0, 3"
+    assert docs.seed_list([4]) == "seed 4"
+
+
 def test_markdown_table():
     assert run_report.markdown_table(["a", "b"], [[1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |"
 
