@@ -37,6 +37,11 @@
 # OUT_DIR/timing.tsv: the seconds of each unpack and install step and of each part.
 # PACK_TO=DIR: OUT_DIR.tgz is also copied into DIR every 15 s and at the end, so a job that a time
 # limit ends early still leaves what it measured there.
+# Caches of earlier runs on the same card and packages: .gpu/cache/caches-KEY.tgz (KEY names the card and the
+# versions of jax, jaxlib, mujoco, mujoco-mjx and warp-lang) holds ~/.cache/warp (MJX-Warp's compiled kernels) and
+# ~/.cache/phes_jax/xla (the XLA programs of phes_jax.run); it is unpacked before the parts, and at the end the
+# caches are packed into PACK_TO (else OUT_DIR) as caches-KEY.tgz when that file stays under CACHE_MB (default 15)
+# megabytes; CACHE_MB=0: neither. OUT_DIR/timing.tsv names the key and whether a cache was found.
 set -u
 out=$1; shift
 mkdir -p "$out"
@@ -74,6 +79,46 @@ if [ -f .gpu/ref.tgz ] && [ ! -x "$ref/python" ]; then
   printf '#!/bin/sh\nPYTHONPATH=%s/py:%s exec python3 "$@"\n' "$ref" "$site" >"$ref/python" && chmod +x "$ref/python"
   stamp unpack-ref "$t"
 fi
+cache_mb=${CACHE_MB:-15}
+key=$(python3 - <<'PY'
+import importlib.metadata as md, re, subprocess
+def version(name):
+    try:
+        return md.version(name)
+    except md.PackageNotFoundError:
+        return "none"
+try:
+    card = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True).stdout.splitlines()[0]
+except (OSError, IndexError):
+    card = "cpu"
+try:
+    import warp
+    warp_version = warp.__version__
+except ImportError:
+    warp_version = "none"
+names = [card, "jax" + version("jax"), "jaxlib" + version("jaxlib"), "mujoco" + version("mujoco"), "mjx" + version("mujoco-mjx"), "warp" + warp_version]
+print(re.sub(r"[^A-Za-z0-9.]+", "-", "_".join(names)))
+PY
+)
+caches=(warp phes_jax/xla)
+t=$EPOCHREALTIME
+if [ "$cache_mb" != 0 ] && [ -f ".gpu/cache/caches-$key.tgz" ]; then
+  mkdir -p ~/.cache && tar xzf ".gpu/cache/caches-$key.tgz" -C ~/.cache && stamp "unpack-cache caches-$key.tgz" "$t"
+else
+  stamp "no-cache caches-$key.tgz" "$t"
+fi
+save_caches() {
+  [ "$cache_mb" != 0 ] || return 0
+  local present=() c dest="${PACK_TO:-$out}/caches-$key.tgz"
+  for c in "${caches[@]}"; do [ -d ~/.cache/"$c" ] && present+=("$c"); done
+  [ ${#present[@]} -gt 0 ] || return 0
+  tar czf "$dest.part" -C ~/.cache "${present[@]}" || return 0
+  if [ "$(du -m "$dest.part" | cut -f1)" -lt "$cache_mb" ]; then
+    mv "$dest.part" "$dest" && printf 'cache-saved\t%s MB\n' "$(du -m "$dest" | cut -f1)" >>"$out/timing.tsv"
+  else
+    printf 'cache-too-large\t%s MB\n' "$(du -m "$dest.part" | cut -f1)" >>"$out/timing.tsv" && rm -f "$dest.part"
+  fi
+}
 original=()
 if [ -n "${ENVS_ORIGINAL:-}" ] && [ -x "$ref/python" ]; then
   original=(--original-python "$ref/python" --original-seconds 3 --original-tasks FetchReach FetchPush FetchSlide FetchPickAndPlace)
@@ -119,5 +164,6 @@ for part in "$@"; do
   stamp "part-$part" "$t"
 done
 [ -z "$packer" ] || kill "$packer"
+save_caches
 pack
 ls -laR "$out"
