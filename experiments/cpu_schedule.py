@@ -138,12 +138,12 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of the rows: schedule, sampled per new transition, wall clock and env steps to the target,
     and the success of the policy played afterwards on both envs."""
     header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
-              "env steps", "env steps/s", "played: project", "played: original", "load before"]  # fmt: skip
+              "env steps", "env steps/s", "played: project", "played: original", "load at start / end"]  # fmt: skip
     body = [
         [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]),
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", f"{r['played_mjx']:.2f}", f"{r['played_original']:.2f}",
-         f"{r['load_average_1_5_15_before'][0]:.1f}"]
+         f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}"]
         for r in rows
     ]  # fmt: skip
     return markdown_table(header, body)

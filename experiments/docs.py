@@ -588,8 +588,8 @@ def cpu_schedule(ctx: Context) -> str:
 
     rows = []
     for r in ctx.records("cpu_schedule_*.json"):
-        note = (f"`{r.file}`: {r.data['task']}, {r.data['cpu_count']} CPU cores (`load before`: the 1-minute load "
-                f"average as the run started); each run played afterwards for "
+        note = (f"`{r.file}`: {r.data['task']}, {r.data['cpu_count']} CPU cores (`load at start / end`: the 1-minute load "
+                f"average as the run started and as it ended); each run played afterwards for "
                 f"{r.data['rows'][0]['played_episodes']} episodes on both envs.")  # fmt: skip
         rows.append(with_notes(sweep.table(r.data["rows"]), [note]))
     return "\n\n".join(rows) or none_yet("cpu_schedule_*.json", "python -m experiments.cpu_schedule")
