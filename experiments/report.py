@@ -637,11 +637,12 @@ def transfer_section(ctx: Context) -> str:
 
 def attention_section(ctx: Context) -> str:
     """The attention figures of the runs whose attention weights are committed."""
-    parts = ["## Attention (E2/E3 actors)"]
+    parts = [f"{ctx.heading}# Attention (E2/E3 actors)"]
     for (task, name), r in sorted(ctx.runs.items()):
         if r.attention is None:
             continue
-        path = attention_plot.plot_attention(r.attention, ctx.folder / f"attention_{task}_{name}.png", f"{task} {name}")
+        path = ctx.folder / f"{ctx.prefix}attention_{task}_{name}.png"
+        path = attention_plot.plot_attention(r.attention, path, f"{task} {name}")
         parts.append(f"![{task} {name} attention]({path.name})")
     if len(parts) == 1:
         return (
@@ -684,7 +685,7 @@ CPU_CONCLUSION_START = CONCLUSION_START.replace("conclusion:", "conclusion of th
 
 def cpu_part(ctx: Context, previous: str | None) -> str:
     """The report of the CPU grid (``experiments/ablation_cpu.json``): its own settings, experiments, curves,
-    probability of improvement, transfer, missing runs and conclusion, under one ``##`` section."""
+    probability of improvement, transfer, attention weights, missing runs and conclusion, under one ``##`` section."""
     figure = plot_improvement(ctx)
     return "\n\n".join([
         f"## {CPU_SECTION}\n\nIts own configuration, not pooled with the GPU grid above: {ctx.grid.description}",
@@ -693,6 +694,7 @@ def cpu_part(ctx: Context, previous: str | None) -> str:
         f"{ctx.heading}# Probability of improvement over E0\n\n"
         + (f"![probability of improvement, CPU schedule]({figure.name})" if figure else "No pair with E0 has results yet."),
         transfer_section(ctx),
+        attention_section(ctx),
         missing_section(ctx),
         conclusion(previous, ctx.heading, CPU_CONCLUSION_START),
     ])  # fmt: skip
