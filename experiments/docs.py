@@ -604,14 +604,21 @@ def peer_runs(ctx: Context) -> dict[tuple[str, str], list[Record]]:
     return found
 
 
+def busy(record: dict[str, Any], cores: int) -> bool:
+    """Whether a run shared the machine: a 1-minute load average of twice the cores or more as it ended."""
+    return record["load_average_1_5_15_after"][0] >= 2 * cores
+
+
 def to_target(
-    walls: Sequence[float | None], steps: Sequence[Any], best: Sequence[tuple[float, float]]
+    walls: Sequence[float | None], steps: Sequence[Any], best: Sequence[tuple[float, float]], shared: Sequence[bool]
 ) -> list[str]:
     """Cells of runs to 90%: the median wall clock over the seeds (``-`` where half or more did not reach it), each
-    seed's (or, for one that did not reach it, its last wall clock and best success: ``best``) and env steps."""
+    seed's (or, for one that did not reach it, its last wall clock and best success: ``best``) and env steps; a
+    wall clock measured while other jobs ran (``shared``) is marked ``*``, and so is a median over such runs."""
     median = statistics.median(math.inf if w is None else w for w in walls)  # a run that never reached it: last
-    each = " / ".join(f"not in {num(end)} (best {b:.2f})" if w is None else num(w) for w, (end, b) in zip(walls, best))
-    return [num(median if math.isfinite(median) else None), each,
+    each = " / ".join((f"not in {num(end)} (best {b:.2f})" if w is None else num(w)) + "*" * s
+                      for w, (end, b), s in zip(walls, best, shared))  # fmt: skip
+    return [num(median if math.isfinite(median) else None) + "*" * (any(shared) and math.isfinite(median)), each,
             " / ".join("-" if w is None else num(n) for w, n in zip(walls, steps))]  # fmt: skip
 
 
@@ -626,18 +633,24 @@ def peers(ctx: Context, files: bool = True) -> str:
         for (point, capacity), runs in by_point.items():
             if len(runs) >= 3:
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
-                                  [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs])  # fmt: skip
+                                  [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs],
+                                  [busy(x, r.data["cpu_count"]) for x in runs])  # fmt: skip
                 what = f"phes_jax E0 ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
                 rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
                                                  *cells]))  # fmt: skip
     for (name, task), records in sorted(peer_runs(ctx).items()):
         d = [x.data for x in records]
         cells = to_target([x["wall_to_target_s"] for x in d], [x.get("env_steps_to_target") for x in d],
-                          [(x["evaluations"][-1]["wall_s"], max(e["success"] for e in x["evaluations"])) for x in d])  # fmt: skip
+                          [(x["evaluations"][-1]["wall_s"], max(e["success"] for e in x["evaluations"])) for x in d],
+                          [busy(x, x["cpu_count"]) for x in d])  # fmt: skip
         rows.append((task, records[0], [task, f"{name}, {seed_list(x['seed'] for x in d)}", *cells]))
     rows.sort(key=lambda row: TASKS.index(row[0]))
     header = ["task", "run", "median wall clock to 90% (s)", "each seed (s)", "env steps to 90%"]
-    return tabled(ctx, header, [(r, cells) for _, r, cells in rows], none_yet("peers/*.json", "make peers"), files)
+    table = tabled(ctx, header, [(r, cells) for _, r, cells in rows], none_yet("peers/*.json", "make peers"), files)
+    if files and any("*" in cells[3] for _, _, cells in rows):
+        table += ("\n\n`*`: measured while other jobs shared the machine (a 1-minute load average of twice the cores or "
+                  "more as it ended): its env steps hold, its wall clock is longer than on a quiet machine.")  # fmt: skip
+    return table
 
 
 def ablation_cpu(ctx: Context) -> str:
@@ -655,9 +668,9 @@ def ablation_cpu(ctx: Context) -> str:
         cells.append("not run" if r is None else f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
     figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
     text = (
-        f"The same study on a CPU, at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds, one run "
-        "each): final eval success, interquartile mean over seeds [95% stratified-bootstrap interval]; the "
-        f"[report]({report_link}) has the rest (section \"{report.CPU_SECTION}\")."
+        f"The same study on a CPU at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds): final "
+        "eval success, IQM over seeds [95% bootstrap interval]; more in the "
+        f"[report]({report_link}) (section \"{report.CPU_SECTION}\")."
     )
     return with_notes(text, [markdown_table(["task", *grid.experiments], [[grid.task_names[0], *cells]]), *figures])
 

@@ -196,8 +196,13 @@ def test_bad_markers_are_errors(results_root, text, message):
 
 def test_runs_to_target_take_the_median_over_seeds_with_misses_counted_as_slowest():
     walls, steps, best = [30.0, None, 10.0], [300, None, 100], [(30.0, 0.9), (50.0, 0.4), (10.0, 0.95)]
-    assert docs.to_target(walls, steps, best) == ["30", "30 / not in 50 (best 0.40) / 10", "300 / - / 100"]
-    assert docs.to_target([None, None, 10.0], [None, None, 100], [(60.0, 0.1), (70.0, 0.2), (10.0, 0.9)])[0] == "-"
+    quiet = [False] * 3
+    assert docs.to_target(walls, steps, best, quiet) == ["30", "30 / not in 50 (best 0.40) / 10", "300 / - / 100"]
+    none = docs.to_target([None, None, 10.0], [None, None, 100], [(60.0, 0.1), (70.0, 0.2), (10.0, 0.9)], quiet)
+    assert none[0] == "-"
+    # a wall clock measured beside other jobs is marked, and so is the median it enters
+    assert docs.to_target(walls, steps, best, [False, False, True])[:2] == ["30*", "30 / not in 50 (best 0.40) / 10*"]
+    assert docs.busy({"load_average_1_5_15_after": [4.1, 3, 2]}, 2) and not docs.busy({"load_average_1_5_15_after": [3.9, 3, 2]}, 2)
     assert docs.seed_list([2, 0, 1]) == "seeds 0-2" and docs.seed_list([0, 3]) == "seeds 0, 3"
     assert docs.seed_list([4]) == "seed 4"
 
