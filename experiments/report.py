@@ -414,8 +414,12 @@ def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path 
 
 
 def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final success") -> str:
-    """A sentence comparing runs ``a`` and ``b`` on final ``key``: IQMs, whether the intervals overlap, P(a > b)."""
+    """A sentence comparing runs ``a`` and ``b`` on final ``key``: IQMs, whether the intervals overlap, P(a > b);
+    with one seed on a side, the two values only (there is no interval yet)."""
     mine, theirs = ctx.final_iqm(a, key), ctx.final_iqm(b, key)
+    if min(a.summary["seeds"], b.summary["seeds"]) < 2:
+        return (f"{a.name} vs {b.name}: {what} {mine.value:.3f} vs {theirs.value:.3f} ({a.summary['seeds']} and "
+                f"{b.summary['seeds']} seeds: no interval or probability of improvement yet)")  # fmt: skip
     if mine.overlaps(theirs):
         relation = "the intervals overlap"
     else:

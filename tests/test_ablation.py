@@ -590,7 +590,7 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     cpu_grid = ablation.load_grid(ablation.CPU_GRID)
     assert cpu_grid.seed_runs and cpu_grid.task_names == ["FetchPush"]
     cpu_results = tmp_path / "cpu"
-    finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7}
+    finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7, ("E3", 0): 0.6}
     for (name, seed), final in finals.items():
         job = next(j for j in ablation.jobs(cpu_grid) if (j.name, j.seed) == (name, seed))
         folder = job.folder(cpu_results)
@@ -628,6 +628,9 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     assert "| FetchPush | E0/seed3 | not run |" in missing and "| FetchPush | E0/seed0 |" not in missing
     assert "| FetchPush | E2/seed1 | made with another config than the grid's: batch_size" in missing
     assert "| FetchPush | E1/seed0 | not run |" in missing
+    # one seed has no interval: the sentence gives the two values and says so, with no overlap or P(E3 > E0)
+    assert "E3 vs E0: final success 0.600 vs 0.500 (1 and 3 seeds: no interval or probability of improvement yet)" in cpu_text
+    assert "E2 vs E0: final success IQM" in cpu_text and "P(E3 > E0)" not in cpu_text
     assert (gpu_results / "cpu_curves_FetchPush.png").is_file()
     assert cpu_text.count("### Conclusion") == 1 and "Kept." in cpu_text
     assert "Kept." not in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]  # the GPU grid's conclusion is apart
