@@ -626,28 +626,32 @@ def peers(ctx: Context, files: bool = True) -> str:
     """The project against Stable-Baselines3 on the same CPU: wall clock from process start to the first
     evaluation at 90% success, FetchReach and FetchPush; ``files=False``: without the file column."""
     rows: list[tuple[str, Record, list[str]]] = []
+    shared: list[bool] = []  # each run's busy(): whether the table needs its note
     for r in ctx.records("cpu_schedule_*.json"):
         by_point: dict[tuple[str, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
             by_point.setdefault((row["point"], row["capacity"]), []).append(row)
         for (point, capacity), runs in by_point.items():
             if len(runs) >= 3:
+                busy_runs = [busy(x, r.data["cpu_count"]) for x in runs]
+                shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
-                                  [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs],
-                                  [busy(x, r.data["cpu_count"]) for x in runs])  # fmt: skip
+                                  [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs], busy_runs)  # fmt: skip
                 what = f"phes_jax E0 ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
                 rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
                                                  *cells]))  # fmt: skip
     for (name, task), records in sorted(peer_runs(ctx).items()):
         d = [x.data for x in records]
+        busy_runs = [busy(x, x["cpu_count"]) for x in d]
+        shared += busy_runs
         cells = to_target([x["wall_to_target_s"] for x in d], [x.get("env_steps_to_target") for x in d],
                           [(x["evaluations"][-1]["wall_s"], max(e["success"] for e in x["evaluations"])) for x in d],
-                          [busy(x, x["cpu_count"]) for x in d])  # fmt: skip
+                          busy_runs)  # fmt: skip
         rows.append((task, records[0], [task, f"{name}, {seed_list(x['seed'] for x in d)}", *cells]))
     rows.sort(key=lambda row: TASKS.index(row[0]))
     header = ["task", "run", "median wall clock to 90% (s)", "each seed (s)", "env steps to 90%"]
     table = tabled(ctx, header, [(r, cells) for _, r, cells in rows], none_yet("peers/*.json", "make peers"), files)
-    if files and any("*" in cells[3] for _, _, cells in rows):
+    if files and any(shared):
         table += ("\n\n`*`: measured while other jobs shared the machine (a 1-minute load average of twice the cores or "
                   "more as it ended): its env steps hold, its wall clock is longer than on a quiet machine.")  # fmt: skip
     return table
@@ -664,8 +668,11 @@ def ablation_cpu(ctx: Context) -> str:
     cells = []
     for exp in grid.experiments:
         r = runs.get((grid.task_names[0], exp))
-        n = 0 if r is None else r.summary["seeds"]
-        cells.append("not run" if r is None else f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
+        if r is None:
+            cells.append("not run")
+            continue
+        n = r.summary["seeds"]
+        cells.append(f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
     figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
     text = (
         f"The same study on a CPU at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds): final "
