@@ -373,14 +373,16 @@ class Context:
 
 
 def settings_section(ctx: Context) -> str:
-    """The settings the committed runs used, per task and run, from their ``config.json``."""
+    """The settings the committed runs used, per task and run, from their ``config.json``; ``seeds``: those
+    committed (pooled over the seed runs of a grid with ``seed_runs``)."""
     rows = []
     for (task, name), r in sorted(ctx.runs.items()):
         c = r.config
         overrides = ", ".join(f"{k}={json.dumps(v)}" for k, v in c["env_overrides"].items()) or "-"
         rows.append([
             task, name, c["num_envs"], c["cycles_per_epoch"], c["updates_per_cycle"], c["batch_size"],
-            c["epochs"], c["seeds"], f"{r.summary['env_steps_per_seed']:,}", c["replay"]["kind"],
+            c["epochs"], f"{r.summary['seeds']}{' (a run each)' if ctx.grid.seed_runs else ''}",
+            f"{r.summary['env_steps_per_seed']:,}", c["replay"]["kind"],
             c["network"]["kind"], overrides, r.summary.get("device", "-"),
         ])  # fmt: skip
     header = [

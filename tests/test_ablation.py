@@ -624,6 +624,8 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     row = table_row(cpu_text, "### FetchPush", "E0")
     assert row[1] == "3" and row[3].startswith("0.500 [")  # the mean of three (IQM trims none of 3)
     assert table_row(cpu_text, "### FetchPush", "E2")[1] == "2"
+    settings = table_row(cpu_text, "### Settings", "FetchPush | E0")
+    assert settings[7] == "3 (a run each)"  # the pooled seed runs, not one run's config seeds
     missing = cpu_text.split("Missing and mismatched pairs", 1)[1]
     assert "| FetchPush | E0/seed3 | not run |" in missing and "| FetchPush | E0/seed0 |" not in missing
     assert "| FetchPush | E2/seed1 | made with another config than the grid's: batch_size" in missing
