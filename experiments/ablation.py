@@ -37,12 +37,16 @@ from its checkpoint in the next ``--budget`` run on the same run folders. It
 prints the plan, each run's measured minutes against its estimate (flagged when
 they differ by more than a fifth, as are done pairs trained on the profile's
 card), and what is still owed, with the minutes of each; with ``--dry-run`` the
-plan only. Every run also gets the minutes left as ``phes_jax.run
+plan only. Before each pair starts, its share is planned again from the
+minutes actually left, so a run that took less than its estimate leaves its
+time to the pairs after it. Every run also gets the minutes left as ``phes_jax.run
 --time-limit`` (less a minute kept for playing it on the original envs), so a
 wrong estimate pauses a pair instead of overrunning the budget. With
-``--cost-profile none`` there is no estimate: the owed pairs run in the same
-order while the minutes last, the first that runs out of time pauses after
-its last whole epoch, and the rest wait for the next budget.
+``--cost-profile none`` there is no cost model: the estimates come from the
+committed runs of the same experiment's other seeds (none for the first seed),
+the owed pairs run in the same order while the minutes last, the first that
+runs out of time pauses after its last whole epoch, and the rest wait for the
+next budget.
 
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
@@ -721,14 +725,15 @@ def run_budget(
         print("\n".join(check_estimates([j for j in selected if where[j.task, j.label] == DONE], results_dir, profile)))
     if args.dry_run:
         return 0
-    failed, ran, paused = [], [], []
-    for share in shares:
-        if not share.runs:
-            continue
-        job = share.job
+    failed, ran, paused, applied = [], [], [], []
+    for entry in owed:
+        job = entry[0]
         reserve = TRANSFER_RESERVE_S if transfer is not None and transfers(job) else 0.0
         left = args.budget * 60.0 - (time.monotonic() - started) - reserve
-        if share.done < share.total and (paused or left < MIN_EPOCH_S):
+        # the plan again with the minutes actually left: a run that took less than its estimate leaves them to the next
+        share = budget_shares([entry], max(left, 0.0) / 60.0)[0]
+        applied.append(share)
+        if share.done < share.total and (paused or left < MIN_EPOCH_S or not share.runs):
             paused.append(share)
             continue
         stop = share.epochs if share.done + share.epochs < share.total else None
@@ -751,7 +756,7 @@ def run_budget(
             f"\n  {s.job.task:<18} {s.job.label:<15} after epoch {epochs_logged(s.job.folder(runs_dir))} of {s.total}"
             for s in paused))  # fmt: skip
     else:
-        still = [s for s in shares if s.owed > 0]
+        still = [s for s in applied if s.owed > 0]
         print(f"{PROG}: still owed: {sum(s.owed for s in still):.1f} GPU min" + "".join(
             f"\n  {s.job.task:<18} {s.job.label:<15} {s.owed:.1f} min" for s in still))
     for line in unestimated + [f"{j.task} {j.label} (stale)" for j in selected if where[j.task, j.label] == STALE]:

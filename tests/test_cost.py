@@ -3,8 +3,11 @@ epochs, carries an experiment to another task through E0's physics alone, and re
 ``experiments.ablation --dry-run`` prints the estimates."""
 
 import json
+import shutil
 import subprocess
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -144,6 +147,11 @@ def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_d
     argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir),
             "--cost-profile", str(record(tmp_path)), "--no-transfer"]  # fmt: skip
     commands = []
+    # the budget's clock: each fake run takes its estimate times `pace` (the cost model's compile and epoch seconds)
+    clock, pace = [0.0], [1.0]
+    seconds = {("FetchPush", "E2"): (30, 15.0), ("FetchPush", "E0"): (12, 9.0), ("FetchSlide", "E2"): (30, 17.3),
+               ("FetchSlide", "E0"): (12, 11.3)}  # fmt: skip
+    monkeypatch.setattr(ablation, "time", SimpleNamespace(monotonic=lambda: clock[0], perf_counter=time.perf_counter))
 
     def fake_run(command, **kwargs):
         """A phes_jax.run that logs every epoch it was asked for (all, or --stop-after N)."""
@@ -153,8 +161,11 @@ def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_d
         out = Path(command[command.index("--out") + 1])
         job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
         epochs = int(command[command.index("--stop-after") + 1]) if "--stop-after" in command else None
-        write_results(job, out, epochs=epochs or ablation.resolve(job).epochs)
+        epochs = epochs or ablation.resolve(job).epochs
+        write_results(job, out, epochs=epochs)
         (out / "metrics.csv").write_text("")
+        compile_s, epoch_s = seconds[job.task, job.name]
+        clock[0] += pace[0] * (compile_s + epochs * epoch_s)
         return subprocess.CompletedProcess(command, 0)
 
     monkeypatch.setattr(ablation.subprocess, "run", fake_run)
@@ -187,6 +198,20 @@ def test_budget_runs_the_owed_pairs_in_the_grids_order_and_pauses_the_one_that_d
     assert ("FetchPush", "E2") not in plan  # done
     assert "1 done pair(s) on NVIDIA H100 80GB HBM3 checked" in out
     assert "FetchPush E2: measured 8.2 min against 5.5 estimated (+50%)" in out
+
+    # runs that take half their estimate leave the other half to the pairs after them: planned again as each
+    # starts, Push E2 (165 s) and E0 (96 s) leave 339 s: Slide E2 compiles and trains (339 - 30) // 17.3 = 17
+    # epochs in 162 s, and the 177 s left give Slide E0 (177 - 12) // 11.3 = 14
+    for folder in (runs_dir, results_dir):
+        shutil.rmtree(folder)
+    commands.clear()
+    clock[0], pace[0] = 0.0, 0.5
+    assert ablation.main([*argv, "--budget", "10"]) == 0
+    capsys.readouterr()
+    trained = [(c[c.index("--env") + 1], c[c.index("--exp") + 1], "--stop-after" in c and c[c.index("--stop-after") + 1])
+               for c in commands]  # fmt: skip
+    assert trained == [("FetchPush", "E2", False), ("FetchPush", "E0", False), ("FetchSlide", "E2", "17"),
+                       ("FetchSlide", "E0", "14")]
 
 
 def test_budget_without_a_cost_model_runs_the_owed_pairs_in_order_until_one_runs_out_of_time(tmp_path, capsys,
