@@ -135,8 +135,9 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
-    """Markdown table of the rows: schedule, sampled per new transition, wall clock and env steps to the target,
-    and the success of the policy played afterwards on both envs."""
+    """Markdown table of the rows, by schedule (envs, updates, batch, cycles, buffer) and seed: sampled per new
+    transition, wall clock and env steps to the target, and the success of the policy played afterwards on both
+    envs."""
     header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
               "env steps", "env steps/s", "played: project", "played: original", "load at start / end"]  # fmt: skip
     body = [
@@ -144,7 +145,8 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", f"{r['played_mjx']:.2f}", f"{r['played_original']:.2f}",
          f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}"]
-        for r in rows
+        for r in sorted(rows, key=lambda r: (r["num_envs"], r["updates_per_cycle"], r["batch_size"],
+                                             r["cycles_per_epoch"], r["capacity"], r["seed"]))
     ]  # fmt: skip
     return markdown_table(header, body)
 
