@@ -42,11 +42,12 @@ minutes actually left, so a run that took less than its estimate leaves its
 time to the pairs after it. Every run also gets the minutes left as ``phes_jax.run
 --time-limit`` (less a minute kept for playing it on the original envs), so a
 wrong estimate pauses a pair instead of overrunning the budget. With
-``--cost-profile none`` there is no cost model: the estimates come from the
-committed runs of the same experiment's other seeds (none for the first seed),
-the owed pairs run in the same order while the minutes last, the first that
-runs out of time pauses after its last whole epoch, and the rest wait for the
-next budget.
+``--cost-profile none`` there is no cost model: the plan's estimates come
+from the committed runs of the same experiment's other seeds (none for the
+first seed) and only inform; the owed pairs run in the same order while the
+minutes last (each with no ``--stop-after``, only the minutes left), the
+first that runs out of time pauses after its last whole epoch, and the rest
+wait for the next budget.
 
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
@@ -733,10 +734,12 @@ def run_budget(
         # the plan again with the minutes actually left: a run that took less than its estimate leaves them to the next
         share = budget_shares([entry], max(left, 0.0) / 60.0)[0]
         applied.append(share)
-        if share.done < share.total and (paused or left < MIN_EPOCH_S or not share.runs):
+        if share.done < share.total and (paused or left < MIN_EPOCH_S or (profile is not None and not share.runs)):
             paused.append(share)
             continue
-        stop = share.epochs if share.done + share.epochs < share.total else None
+        # without a cost model the estimate (other seeds' runs, on a machine whose load varies) is no bound: the
+        # minutes left are (--time-limit)
+        stop = share.epochs if profile is not None and share.done + share.epochs < share.total else None
         outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.label] == RESUME,
                           transfer=transfer, stop_after=stop, time_limit=left if share.done < share.total else None)  # fmt: skip
         measured = outcome.train_s / 60.0

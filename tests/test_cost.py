@@ -275,3 +275,38 @@ def test_a_one_seed_run_is_estimated_from_its_other_seeds_runs_with_the_same_con
     assert ablation.measured_timing(jobs["E2", 1], tmp_path) is None  # its only sibling ran another config
     assert ablation.measured_timing(ablation.jobs(ablation.parse_grid(
         {"seeds": 3, "experiments": ["E0"], "tasks": {"FetchPush": {}}}))[0], tmp_path) is None  # vmapped seeds
+
+
+def test_budget_without_a_cost_model_gives_no_run_an_epoch_bound_from_its_estimate(tmp_path, capsys, monkeypatch):
+    grid_file = tmp_path / "grid.json"
+    grid_file.write_text(json.dumps({"seeds": 3, "seed_runs": True, "experiments": ["E0"],
+                                     "tasks": {"FetchPush": {"num_envs": 16, "epochs": 10}}}))  # fmt: skip
+    grid = ablation.load_grid(grid_file)
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    first = next(j for j in ablation.jobs(grid) if j.seed == 0)
+    write_results(first, first.folder(results_dir), cfg.to_dict(ablation.resolve(first)), epochs=10)
+    summary_file = first.folder(results_dir) / "summary.json"
+    summary = json.loads(summary_file.read_text())
+    # seed 0 took 20 s to compile and 30 s an epoch: seeds 1 and 2 are estimated at 320 s each
+    summary_file.write_text(json.dumps({**summary, "compile_s": 20.0, "wall_time_s": 320.0}))
+    commands = []
+
+    def fake_run(command, **kwargs):
+        """A phes_jax.run that trains every epoch at once (faster than its estimate)."""
+        commands.append(command)
+        out = Path(command[command.index("--out") + 1])
+        job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
+        write_results(job, out, epochs=10)
+        (out / "metrics.csv").write_text("")
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(ablation.subprocess, "run", fake_run)
+    argv = ["--grid", str(grid_file), "--runs-dir", str(runs_dir), "--results-dir", str(results_dir),
+            "--cost-profile", "none", "--no-transfer", "--budget", "2"]  # fmt: skip
+    assert ablation.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "E0/seed1        epochs 1-3 of 10" in out  # the plan: (120 - 20) // 30 epochs fit by the estimate
+    # each run is bound by the minutes left only, so the faster run trains whole and the next seed still runs
+    assert [c[c.index("--seed") + 1] for c in commands] == ["1", "2"]
+    assert all("--stop-after" not in c and float(c[c.index("--time-limit") + 1]) <= 120 for c in commands)
+    assert (results_dir / "FetchPush" / "E0" / "seed1" / "summary.json").is_file()
