@@ -737,8 +737,8 @@ def run_budget(
         if share.done < share.total and (paused or left < MIN_EPOCH_S or (profile is not None and not share.runs)):
             paused.append(share)
             continue
-        # without a cost model the estimate (other seeds' runs, on a machine whose load varies) is no bound: the
-        # minutes left are (--time-limit)
+        # without a cost model the estimate (other seeds' runs, on a machine whose load varies) bounds nothing:
+        # only --time-limit, the minutes left, does
         stop = share.epochs if profile is not None and share.done + share.epochs < share.total else None
         outcome = execute(job, runs_dir, results_dir, resume=share.done > 0 or where[job.task, job.label] == RESUME,
                           transfer=transfer, stop_after=stop, time_limit=left if share.done < share.total else None)  # fmt: skip
