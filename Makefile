@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run run-push evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
+.PHONY: install test test-fidelity test-quick run run-push run-pnp evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,10 @@ run: install
 # CPU schedule (experiments/presets/cpu.json, then cpu_FetchPush.json; docs/TRAINING.md), on a GPU at the preset's.
 run-push: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)
+
+# FetchPickAndPlace the same way (without a GPU: cpu.json, then cpu_FetchPickAndPlace.json).
+run-pnp: install
+	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPickAndPlace --until-success 0.9 --out runs/E0-FetchPickAndPlace-$$(date +%Y%m%d-%H%M%S)
 
 # A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME
 evaluate: install reference-venv

@@ -39,6 +39,9 @@ def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_ta
     assert push == cfg.merge(base, own) and push != base
     assert push["replay"]["capacity"] == base["replay"]["capacity"]  # what the task's file leaves to the default
     assert cfg.cpu_preset("FetchReach") == base  # no file of its own
+    pnp = cfg.cpu_preset("FetchPickAndPlace")
+    assert pnp["replay"]["capacity"] == 1_000_000 != base["replay"]["capacity"]  # E0's buffer, as measured
+    assert (pnp["num_envs"], pnp["updates_per_cycle"]) == (own["num_envs"], own["updates_per_cycle"])
     monkeypatch.setattr(run, "_on_cpu", lambda: True)
     for argv in (["--env", "FetchPush"], ["--set", "env=FetchPush"]):
         config = run.resolve_config(run.build_parser().parse_args(argv), None)
