@@ -55,6 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from phes_jax import config as cfg
+from phes_jax import report as run_report
 from phes_jax import run, train
 
 EXPERIMENTS = ("E0", "E1", "E2", "E3")
@@ -275,7 +276,7 @@ def bench_to90(args, results: Results, base: dict[str, Any], compiled: Compiled)
             row["metrics_by_epoch"].append({k: float(np.mean(v)) for k, v in metrics.items()})
             results.write()  # a run cut short keeps its curve so far
             print(f"to90 {env} epoch {epoch}: eval success {row['eval_success_by_epoch'][-1]:.3f}, {elapsed:.1f} s", flush=True)
-            if row["eval_success_by_epoch"][-1] >= 0.9:
+            if run_report.reaches(row["eval_success_by_epoch"][-1]):
                 row.update(
                     reached_epoch=epoch,
                     env_steps=epoch * m.trainer.steps_per_epoch,

@@ -107,8 +107,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
             for r in (json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines())
         ]  # fmt: skip
     summary = record["summary"]
-    reached = curve[-1]["success"] >= args.target
-    return {
+    return with_target({
         "point": point_name(point),
         **point,
         "capacity": args.capacity,
@@ -116,10 +115,6 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
         "seed": seed,
         "eval_episodes": args.eval_episodes,
         "target": args.target,
-        "reached": reached,
-        "wall_to_target_s": record["wall_s"] if reached else None,
-        "epoch": curve[-1]["epoch"],
-        "env_steps": curve[-1]["env_steps"],
         "wall_s": record["wall_s"],
         "compile_s": summary["compile_s"],
         "sps_median": summary["sps_median"],
@@ -131,19 +126,40 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
         "load_average_1_5_15_before": record["load_average_1_5_15_before"],
         "load_average_1_5_15_after": record["load_average_1_5_15_after"],
         "curve": curve,
+    })
+
+
+def with_target(row: dict[str, Any]) -> dict[str, Any]:
+    """The row with what its curve says about the target: ``reached``, the ``epoch`` and ``env_steps`` of its first
+    evaluation at the target (the last epoch where none is), ``wall_to_target_s`` (the process's wall clock at that
+    epoch: the curve's training wall clock plus the start-up before it) and ``played_after_epoch`` (the run's last
+    epoch, whose policy was played)."""
+    curve = row["curve"]
+    hit = next((c for c in curve if report.reaches(c["success"], row["target"])), None)
+    at = hit or curve[-1]
+    start_up = row["wall_s"] - curve[-1]["wall_s"]
+    return {
+        **row,
+        "reached": hit is not None,
+        "wall_to_target_s": at["wall_s"] + start_up if hit else None,
+        "epoch": at["epoch"],
+        "env_steps": at["env_steps"],
+        "played_after_epoch": curve[-1]["epoch"],
     }
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of the rows, by schedule (envs, updates, batch, cycles, buffer) and seed: sampled per new
     transition, wall clock and env steps to the target, and the success of the policy played afterwards on both
-    envs."""
+    envs (that of the run's last epoch, which is later than the target's where the run went on)."""
     header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
-              "env steps", "env steps/s", "played: project", "played: original", "load at start / end"]  # fmt: skip
+              "env steps", "env steps/s", "played after epoch", "played: project", "played: original",
+              "load at start / end"]  # fmt: skip
     body = [
         [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]),
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
-         f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", f"{r['played_mjx']:.2f}", f"{r['played_original']:.2f}",
+         f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", str(r["played_after_epoch"]), f"{r['played_mjx']:.2f}",
+         f"{r['played_original']:.2f}",
          f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}"]
         for r in sorted(rows, key=lambda r: (r["num_envs"], r["updates_per_cycle"], r["batch_size"],
                                              r["cycles_per_epoch"], r["capacity"], r["seed"]))

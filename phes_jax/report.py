@@ -20,6 +20,9 @@ SUCCESS = "eval/success"
 # eval success on held-out goals (runs whose env has a goal_box; phes_jax.train.HELDOUT)
 HELDOUT_SUCCESS = "eval/heldout_success"
 TARGET = 0.9
+# An eval success is a float32 fraction of the episodes, so 45 of 50 is stored as 0.89999998: a comparison with a
+# target allows for that rounding, far below one episode in any evaluation.
+ROUNDING = 1e-6
 CURVES = ("success_vs_epochs.png", "success_vs_env_steps.png")
 
 
@@ -66,6 +69,11 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(lines)
 
 
+def reaches(success: Any, target: float = TARGET) -> Any:
+    """Whether an eval success (a float32 fraction of episodes, scalar or array) reaches ``target``."""
+    return np.asarray(success) >= target - ROUNDING
+
+
 def first_reaching(rows: Sequence[dict[str, Any]], key: str = SUCCESS, target: float = TARGET):
     """First epoch (and its env steps) at which the seed-mean of ``key`` is >= ``target``.
 
@@ -74,7 +82,7 @@ def first_reaching(rows: Sequence[dict[str, Any]], key: str = SUCCESS, target: f
     """
     epochs, values = by_epoch(rows, key)
     _, steps = by_epoch(rows, "train/env_steps")
-    hit = np.nonzero(values.mean(axis=1) >= target)[0]
+    hit = np.nonzero(reaches(values.mean(axis=1), target))[0]
     if len(hit) == 0:
         return None, None
     return int(epochs[hit[0]]), int(steps[hit[0]].mean())
@@ -159,12 +167,14 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
 __all__ = [
     "CURVES",
     "HELDOUT_SUCCESS",
+    "ROUNDING",
     "SUCCESS",
     "TARGET",
     "bootstrap_ci",
     "by_epoch",
     "first_reaching",
     "plot_curves",
+    "reaches",
     "success_keys",
     "success_label",
     "summarize",

@@ -660,7 +660,7 @@ def execute(plan: Plan) -> int:
             log.append(_rows(metrics, epoch, p, config.seeds, timing))
         trained = epoch
         success = float(np.mean(metrics[report.SUCCESS]))
-        reached = plan.until_success is not None and success >= plan.until_success
+        reached = plan.until_success is not None and bool(report.reaches(success, plan.until_success))
         out_of_time = epoch < plan.last_epoch and not reached and _out_of_time(plan.deadline, slowest)
         if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch or out_of_time or reached:
             checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})

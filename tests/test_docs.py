@@ -207,6 +207,26 @@ def test_runs_to_target_take_the_median_over_seeds_with_misses_counted_as_slowes
     assert docs.seed_list([4]) == "seed 4"
 
 
+def test_an_evaluation_of_45_in_50_episodes_reaches_90_percent_despite_float32_rounding():
+    import numpy as np
+
+    from experiments import cpu_schedule
+
+    nine_tenths = float(np.float32(45) / np.float32(50))  # 0.89999998: as the trainer records it
+    assert nine_tenths < 0.9 and run_report.reaches(nine_tenths) and not run_report.reaches(float(np.float32(0.88)))
+    rows = [{"epoch": e, "seed": s, "eval/success": v, "train/env_steps": 100 * e}
+            for e, values in ((1, (0.5, 0.6)), (2, (nine_tenths, nine_tenths)), (3, (1.0, 1.0))) for s, v in enumerate(values)]
+    assert run_report.first_reaching(rows) == (2, 200)
+    # a schedule row: the target's epoch, env steps and wall clock (start-up added) from the curve, not the last epoch
+    curve = [{"epoch": e, "env_steps": 8000 * e, "wall_s": 10.0 * e, "success": v}
+             for e, v in ((1, 0.2), (2, nine_tenths), (3, 0.92))]  # fmt: skip
+    row = cpu_schedule.with_target({"target": 0.9, "wall_s": 35.0, "curve": curve})
+    assert (row["reached"], row["epoch"], row["env_steps"], row["played_after_epoch"]) == (True, 2, 16000, 3)
+    assert row["wall_to_target_s"] == pytest.approx(25.0)  # 20 s of training and the 5 s before the first epoch
+    missed = cpu_schedule.with_target({"target": 0.95, "wall_s": 35.0, "curve": curve})
+    assert (missed["reached"], missed["wall_to_target_s"], missed["epoch"]) == (False, None, 3)
+
+
 def test_markdown_table():
     assert run_report.markdown_table(["a", "b"], [[1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |"
 
