@@ -15,9 +15,10 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from experiments import ablation, docs, report
+from experiments import ablation, cpu_schedule, docs, report
 from phes_jax import report as run_report
 from test_ablation import fabricate
 
@@ -208,10 +209,6 @@ def test_runs_to_target_take_the_median_over_seeds_with_misses_counted_as_slowes
 
 
 def test_an_evaluation_of_45_in_50_episodes_reaches_90_percent_despite_float32_rounding():
-    import numpy as np
-
-    from experiments import cpu_schedule
-
     nine_tenths = float(np.float32(45) / np.float32(50))  # 0.89999998: as the trainer records it
     assert nine_tenths < 0.9 and run_report.reaches(nine_tenths) and not run_report.reaches(float(np.float32(0.88)))
     rows = [{"epoch": e, "seed": s, "eval/success": v, "train/env_steps": 100 * e}
