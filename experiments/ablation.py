@@ -49,6 +49,9 @@ minutes last (each with no ``--stop-after``, only the minutes left), the
 first that runs out of time pauses after its last whole epoch, and the rest
 wait for the next budget.
 
+Stopping the driver (Ctrl-C, or SIGTERM from ``kill``) stops the pair in
+progress with it; the next call resumes that pair from its last checkpoint.
+
 Selection: ``--tasks`` picks tasks (default: all); ``--exps`` picks main
 experiments and ``--controls`` controls (comma-separated names, or ``all``);
 without either, everything runs; naming one group leaves the other out unless
@@ -62,6 +65,7 @@ import dataclasses
 import json
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -825,8 +829,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop(signum: int, frame: Any) -> None:
+    """SIGTERM ends the driver as Ctrl-C does, and with it the pair in progress (``subprocess.run`` kills the
+    child it waits for when interrupted), which would otherwise train on unwatched."""
+    print(
+        f"{PROG}: stopped by signal {signum}: the pair in progress stopped with it; the next call resumes it from "
+        "its last checkpoint",
+        file=sys.stderr,
+    )
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the command; returns 0 when every selected pair is done, 1 otherwise, 2 for bad input."""
+    """Runs the command; returns 0 when every selected pair is done, 1 otherwise, 2 for bad input, 143 when
+    stopped by SIGTERM (the pair in progress stops too)."""
+    previous = signal.signal(signal.SIGTERM, _stop)
+    try:
+        return _run(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         args.runs_dir = args.runs_dir or str(RUNS.parent / Path(args.grid).stem)

@@ -27,16 +27,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import json
 import math
 import os
+import platform
 import re
 import sys
 import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import IO, Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -51,6 +53,8 @@ from phes_jax.checkpoint import Checkpoints, latest_epoch
 PROG = "phes_jax.run"
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
+# held (flock) by the process that trains into the run folder (hold_run_folder)
+LOCK_FILE = ".lock"
 # the quantities a divergence is reported by, when several are non-finite at once
 CHECK_FIRST = (train.NONFINITE, "train/critic_loss", "train/actor_loss")
 # OpenAI baselines HER: 40 updates x 19 workers x 256 sampled per cycle of 19 x 2 x 50 new transitions
@@ -367,6 +371,8 @@ class Plan:
       deadline: ``time.monotonic()`` by which the last epoch of this invocation is to end (``--time-limit``), or
         None: no limit.
       until_success: the eval success after which the run ends (``--until-success``), or None.
+      lock: the run folder's lock (``hold_run_folder``), held while the plan lives; None for ``--dry-run`` and on
+        processes other than 0.
     """
 
     config: cfg.Config
@@ -378,6 +384,7 @@ class Plan:
     last_epoch: int
     deadline: float | None = None
     until_success: float | None = None
+    lock: IO[str] | None = None
 
 
 def _on_cpu() -> bool:
@@ -455,6 +462,48 @@ def check_writable(folder: Path, flag: str = "--out") -> None:
                 p.rmdir()
 
 
+def hold_run_folder(folder: Path, check_only: bool = False) -> IO[str] | None:
+    """Takes ``folder`` for this process: an exclusive ``flock`` on ``folder/.lock``, which the system releases when
+    the process ends, however it ends (so no stale lock survives a crash or a SIGKILL).
+
+    Two processes training into one folder would append the same epochs to its metrics and save over each
+    other's checkpoints; the second one is refused instead.
+
+    Args:
+      folder: the run folder (created if missing, unless ``check_only``).
+      check_only: only check that no other process holds it (``--dry-run``); creates nothing, holds nothing.
+
+    Returns:
+      The open lock file, to keep open while the run writes (None with ``check_only``).
+
+    Raises:
+      ConfigError: another process holds the folder.
+    """
+    path = folder / LOCK_FILE
+    if check_only and not path.is_file():
+        return None
+    if not check_only:
+        folder.mkdir(parents=True, exist_ok=True)
+    handle = open(path, "r" if check_only else "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise cfg.ConfigError(
+            f"--out {folder} is in use by another run ({holder}); wait for it to end or stop it, then --resume"
+        ) from None
+    if check_only:
+        handle.close()
+        return None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"process {os.getpid()} on {platform.node()}\n")
+    handle.flush()
+    return handle
+
+
 def _gib(n: float) -> str:
     return f"{n / 2**30:.2f} GiB"
 
@@ -487,7 +536,7 @@ def prepare(args: argparse.Namespace) -> Plan:
                 f"--out {out} holds a different run: {'; '.join(diff)}; resume with the original options "
                 "(or only --out DIR --resume, which takes the saved config)"
             )
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+    elif out.exists() and (not out.is_dir() or any(p.name != LOCK_FILE for p in out.iterdir())):
         raise cfg.ConfigError(f"--out {out} is not an empty folder and holds no run; choose another --out")
     check_writable(out)
     per_cycle = args.progress == "cycle" or (args.progress == "auto" and _on_cpu())
@@ -504,7 +553,8 @@ def prepare(args: argparse.Namespace) -> Plan:
         )
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
     last_epoch = config.epochs if args.stop_after is None else min(config.epochs, (resume_from or 0) + args.stop_after)
-    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline, args.until_success)
+    lock = hold_run_folder(out, check_only=args.dry_run) if jax.process_index() == 0 else None
+    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline, args.until_success, lock)
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -761,7 +811,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         return 0
     use_compile_cache(args.compile_cache)
-    return execute(plan)
+    try:
+        return execute(plan)
+    finally:
+        if plan.lock is not None:
+            plan.lock.close()
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 import itertools
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -584,6 +586,28 @@ def test_tiny_pointreach_grid_end_to_end(tmp_path):
     assert (results / "attention_PointReach_E2.png").stat().st_size > 0
     assert "| gen-E0 | [-1.0, 0.0, -1.0, 1.0] |" in text
     assert "Every pair of the grid has results." in text
+
+
+def test_sigterm_stops_the_driver_and_the_pair_it_runs(tmp_path):
+    grid_file = tmp_path / "grid.json"
+    grid_file.write_text(json.dumps({"seeds": 1, "experiments": ["E0"], "tasks": {"PointReach": {**TINY, "epochs": 10_000}}}))
+    argv = [sys.executable, "-m", "experiments.ablation", "--grid", str(grid_file), "--no-transfer"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results")]
+    root = Path(__file__).resolve().parents[1]
+    folder = tmp_path / "runs" / "PointReach" / "E0"
+    driver = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, env=FAST_ENV)
+    deadline = time.time() + 300
+    while not runlog.read_rows(folder) and driver.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert driver.poll() is None and runlog.read_rows(folder), "the pair should be training"
+    with pytest.raises(cfg.ConfigError, match="in use by another run"):
+        run.hold_run_folder(folder)
+    driver.send_signal(signal.SIGTERM)
+    _, err = driver.communicate(timeout=60)
+    assert driver.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "stopped by signal 15" in err
+    # the pair's process is gone with the driver: its lock on the run folder went with it
+    run.hold_run_folder(folder).close()
 
 
 def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):

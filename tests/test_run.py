@@ -1,6 +1,8 @@
 """The ``phes_jax.run`` command: bad input exits 2 before compiling; a run writes every output and resumes."""
 
 import json
+import os
+import platform
 import re
 import signal
 import subprocess
@@ -90,6 +92,46 @@ def test_out_folder_holding_another_run(capsys, no_training, tmp_path):
     assert "holds a different run" in line
     line = error_line(capsys, ["--exp", "E1", "--env", "PointReach", "--out", str(tmp_path)])
     assert "holds this run already; pass --resume" in line
+
+
+def test_a_run_folder_in_use_by_another_process_is_refused(capsys, monkeypatch, tmp_path):
+    saved = cfg.from_dict(cfg.merge(cfg.load_preset("E0"), cfg.merge(cfg.load_preset("cpu"), {"env": "PointReach"})))
+    (tmp_path / run.CONFIG_FILE).write_text(cfg.dumps(saved))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from pathlib import Path; from phes_jax import run; "
+         f"lock = run.hold_run_folder(Path({str(tmp_path)!r})); print('held', flush=True); sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=FAST_ENV,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        executed = []
+
+        def execute(plan):
+            # while the run executes, it holds the folder itself
+            with pytest.raises(cfg.ConfigError, match=f"in use by another run \\(process {os.getpid()} on "):
+                run.hold_run_folder(tmp_path)
+            executed.append(plan)
+            return 0
+
+        monkeypatch.setattr(run, "execute", execute)
+        argv = ["--env", "PointReach", "--out", str(tmp_path), "--resume"]
+        for extra in ([], ["--dry-run"]):
+            line = error_line(capsys, argv + extra)
+            assert f"is in use by another run (process {holder.pid} on " in line and "then --resume" in line, line
+        assert not executed
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    # the holder has ended: its lock went with it, and the run goes ahead holding the folder itself
+    assert run.main(argv) == 0 and len(executed) == 1
+    assert (tmp_path / run.LOCK_FILE).read_text() == f"process {os.getpid()} on {platform.node()}\n"
+    assert executed[0].lock.closed  # released when the run ends
+    run.hold_run_folder(tmp_path).close()
+
+
+def test_dry_run_creates_nothing(tmp_path):
+    assert run.main(["--env", "PointReach", "--out", str(tmp_path / "new"), "--dry-run"]) == 0
+    assert not (tmp_path / "new").exists()
 
 
 def test_dry_run_prints_the_resolved_config_and_says_cpu(capsys):
