@@ -665,21 +665,23 @@ def ablation_cpu(ctx: Context) -> str:
     grid = ablation.load_grid(ablation.CPU_GRID)
     runs = report.load_runs(folder)
     report_link = ctx.link(ctx.results / "ablation" / report.REPORT)
-    cells = []
-    for exp in grid.experiments:
-        r = runs.get((grid.task_names[0], exp))
-        if r is None:
-            cells.append("not run")
-            continue
-        n = r.summary["seeds"]
-        cells.append(f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
+    table = []
+    for task in grid.task_names:
+        cells = [task]
+        for exp in grid.experiments:
+            r = runs.get((task, exp))
+            if r is None:
+                cells.append("not run")
+                continue
+            n = r.summary["seeds"]
+            cells.append(f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
+        table.append(cells)
     figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
     text = (
-        f"The same study on a CPU at its own schedule (`experiments/ablation_cpu.json`, {grid.seeds} seeds): final "
-        "eval success, IQM over seeds [95% bootstrap interval]; more in the "
-        f"[report]({report_link}) (section \"{report.CPU_SECTION}\")."
+        f"The same study on a CPU at its own schedules (`experiments/ablation_cpu.json`, {grid.seeds} seeds): final "
+        f"eval success, IQM over seeds [95% bootstrap CI]; [report]({report_link}), section \"{report.CPU_SECTION}\"."
     )
-    return with_notes(text, [markdown_table(["task", *grid.experiments], [[grid.task_names[0], *cells]]), *figures])
+    return with_notes(text, [markdown_table(["task", *grid.experiments], table), *figures])
 
 
 # ---------------------------------------------------------------- README

@@ -685,7 +685,7 @@ def conclusion(previous: str | None, heading: str = "#", start: str = CONCLUSION
     return f"{heading}# Conclusion\n\n{start}\n{text}\n{CONCLUSION_END}"
 
 
-CPU_SECTION = "FetchPush, CPU schedule"
+CPU_SECTION = "The CPU study"
 CPU_CONCLUSION_START = CONCLUSION_START.replace("conclusion:", "conclusion of the CPU schedule:")
 
 

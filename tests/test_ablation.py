@@ -612,7 +612,7 @@ def test_sigterm_stops_the_driver_and_the_pair_it_runs(tmp_path):
 
 def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     cpu_grid = ablation.load_grid(ablation.CPU_GRID)
-    assert cpu_grid.seed_runs and cpu_grid.task_names == ["FetchPush"]
+    assert cpu_grid.seed_runs and cpu_grid.task_names == ["FetchPush", "FetchPickAndPlace"]
     cpu_results = tmp_path / "cpu"
     finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7, ("E3", 0): 0.6}
     for (name, seed), final in finals.items():
@@ -654,6 +654,7 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     assert "| FetchPush | E0/seed3 | not run |" in missing and "| FetchPush | E0/seed0 |" not in missing
     assert "| FetchPush | E2/seed1 | made with another config than the grid's: batch_size" in missing
     assert "| FetchPush | E1/seed0 | not run |" in missing
+    assert "| FetchPickAndPlace | E0/seed0 | not run |" in missing and "### FetchPickAndPlace" in cpu_text
     # one seed has no interval: the sentence gives the two values and says so, with no overlap or P(E3 > E0)
     assert "E3 vs E0: final success 0.600 vs 0.500 (1 and 3 seeds: no interval or probability of improvement yet)" in cpu_text
     assert "E2 vs E0: final success IQM" in cpu_text and "P(E3 > E0)" not in cpu_text
