@@ -669,7 +669,7 @@ def measured_timing(job: Job, results_dir: Path) -> tuple[float, float] | None:
     timings = []
     for summary_file in sorted(job.folder(results_dir).parent.glob(f"{SEED_FOLDER}*/{run.SUMMARY_FILE}")):
         saved = json.loads((summary_file.parent / run.CONFIG_FILE).read_text())
-        if {k: v for k, v in saved.items() if k != "seed"} == planned:
+        if not run.differences({k: v for k, v in saved.items() if k != "seed"}, planned):
             summary = json.loads(summary_file.read_text())
             timings.append((summary["compile_s"], (summary["wall_time_s"] - summary["compile_s"]) / summary["epochs"]))
     if not timings:

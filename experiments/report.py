@@ -232,12 +232,19 @@ def bootstrap(scores: Any, fn: Callable[..., np.ndarray], reps: int, seed: int) 
     Returns:
       ``(point [K], interval [2, K])``.
     """
-    with warnings.catch_warnings():
-        # rliable hands arch its RandomState the way arch now deprecates; the draws are unchanged
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates(
-            {"x": scores}, fn, reps=reps, confidence_interval_size=LEVEL, random_state=np.random.RandomState(seed)
-        )
+    # rliable's stratified bootstraps draw their resampling indices from numpy's global RNG (np.random.choice),
+    # whatever random_state they are given: seed it for this call, and give the caller its state back
+    outside = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            # rliable hands arch its RandomState the way arch now deprecates; the draws are unchanged
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = rly.get_interval_estimates(
+                {"x": scores}, fn, reps=reps, confidence_interval_size=LEVEL, random_state=np.random.RandomState(seed)
+            )
+    finally:
+        np.random.set_state(outside)
     return np.atleast_1d(point["x"]), np.asarray(interval["x"]).reshape(2, -1)
 
 

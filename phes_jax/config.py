@@ -100,7 +100,7 @@ class Config:
       ddpg: static agent options (``ddpg.DDPGConfig``).
       hparams: traced hyperparameter values (Python floats here).
       sweep: ``(key, values)`` pairs over traced keys; the run covers their grid.
-      description: free text saved with the run.
+      description: free text saved with the run; nothing trains by it, and a resume does not compare it.
     """
 
     env: str

@@ -424,9 +424,14 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
 
 
 def differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    """``"key: saved A, now B"`` for every dotted key whose value differs between config dicts ``a`` and ``b``."""
+    """``"key: saved A, now B"`` for every dotted key whose value differs between config dicts ``a`` and ``b``.
+
+    ``description`` is free text that nothing trains by, so it is not compared: a run whose preset's description
+    was reworded is still the same run (resumable, and done for ``experiments.ablation``).
+    """
     fa, fb = dict(cfg.flatten(a)), dict(cfg.flatten(b))
-    return [f"{k}: saved {fa.get(k)!r}, now {fb.get(k)!r}" for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
+    keys = (set(fa) | set(fb)) - {"description"}
+    return [f"{k}: saved {fa.get(k)!r}, now {fb.get(k)!r}" for k in sorted(keys) if fa.get(k) != fb.get(k)]
 
 
 def _device_memory() -> tuple[int, str]:

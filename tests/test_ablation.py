@@ -180,9 +180,13 @@ def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
     grid = point_grid(**{"gen-E0": {"exp": "E0", "set": {"env.goal_box": LEFT_HALF}, "tasks": {"PointReach": {}}}})
     e0, e2, gen = ablation.jobs(grid)
     runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
-    write_results(e0, e0.folder(results_dir))
+    # a reworded description is no other run: nothing trains by it
+    reworded = cfg.to_dict(ablation.resolve(e0))
+    reworded["description"] = "E0, described in other words"
+    write_results(e0, e0.folder(results_dir), reworded)
     stale = cfg.to_dict(ablation.resolve(e2))
     stale["epochs"] = 7
+    stale["description"] = "E2, described in other words"
     write_results(e2, e2.folder(results_dir), stale)
     gen.folder(runs_dir).mkdir(parents=True)
     (gen.folder(runs_dir) / run.CONFIG_FILE).write_text("{}")
@@ -427,6 +431,21 @@ def exact_bootstrap_interval(values, statistic):
 
 def middle_three_mean(x):
     return np.sort(x)[1:4].mean()
+
+
+def test_bootstrap_intervals_do_not_depend_on_numpys_global_rng():
+    # rliable draws its resampling indices from np.random: the report's intervals must not move with what ran before
+    x, y = np.array([[0.7], [0.9], [0.8]]), np.array([[0.84], [0.92], [0.98], [0.75]])
+    found = set()
+    for outside in range(4):
+        np.random.seed(outside)
+        found.add((ablation_report.improvement(x, y, 200, 0), ablation_report.iqm(y[:, 0], 200, 0)))
+    assert len(found) == 1, found
+    np.random.seed(5)
+    expected = np.random.random(3)
+    np.random.seed(5)
+    ablation_report.improvement(x, y, 200, 0)
+    np.testing.assert_array_equal(np.random.random(3), expected)  # the caller's global state is left as it was
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """The ``phes_jax.run`` command: bad input exits 2 before compiling; a run writes every output and resumes."""
 
+import dataclasses
 import json
 import os
 import platform
@@ -90,6 +91,10 @@ def test_out_folder_holding_another_run(capsys, no_training, tmp_path):
     assert "holds a different run" in line and "replay.kind" in line and "--resume" in line
     line = error_line(capsys, ["--env", "PointReach", "--out", str(tmp_path), "--resume"])
     assert "holds a different run" in line
+    line = error_line(capsys, ["--exp", "E1", "--env", "PointReach", "--out", str(tmp_path)])
+    assert "holds this run already; pass --resume" in line
+    # the description is free text: a reworded one leaves it the same run
+    (tmp_path / run.CONFIG_FILE).write_text(cfg.dumps(dataclasses.replace(saved, description="E1 in other words")))
     line = error_line(capsys, ["--exp", "E1", "--env", "PointReach", "--out", str(tmp_path)])
     assert "holds this run already; pass --resume" in line
 
