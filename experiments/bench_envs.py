@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -39,6 +38,7 @@ import numpy as np
 import envs
 from envs.fetch import fidelity
 from experiments.fidelity import parse_overrides
+from phes_jax import report
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 IMPLS = ("c", "warp", "jax")
@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> None:
     result = {
         "device": device_name(),
         "jax": jax.__version__,
-        "host_cpu": platform.processor() or platform.machine(),
+        "host_cpu": report.host()["cpu"],
         "cpu_count": os.cpu_count(),
         "x64": bool(jax.config.jax_enable_x64),
     }

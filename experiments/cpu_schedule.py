@@ -29,7 +29,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -123,6 +122,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
         "played_mjx": transfer["mjx"]["mean"],
         "played_original": transfer["gymnasium"]["mean"],
         "physics": summary["physics"],
+        "host": summary["host"],
         "load_average_1_5_15_before": record["load_average_1_5_15_before"],
         "load_average_1_5_15_after": record["load_average_1_5_15_after"],
         "curve": curve,
@@ -151,16 +151,17 @@ def with_target(row: dict[str, Any]) -> dict[str, Any]:
 def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of the rows, by schedule (envs, updates, batch, cycles, buffer) and seed: sampled per new
     transition, wall clock and env steps to the target, and the success of the policy played afterwards on both
-    envs (that of the run's last epoch, which is later than the target's where the run went on)."""
+    envs (that of the run's last epoch, which is later than the target's where the run went on), and the host (rows
+    measured before runs recorded it: "not recorded")."""
     header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
               "env steps", "env steps/s", "played after epoch", "played: project", "played: original",
-              "load at start / end"]  # fmt: skip
+              "load at start / end", "host"]  # fmt: skip
     body = [
         [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]),
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", str(r["played_after_epoch"]), f"{r['played_mjx']:.2f}",
          f"{r['played_original']:.2f}",
-         f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}"]
+         f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}", report.host_label(r)]
         for r in sorted(rows, key=lambda r: (r["num_envs"], r["updates_per_cycle"], r["batch_size"],
                                              r["cycles_per_epoch"], r["capacity"], r["seed"]))
     ]  # fmt: skip
@@ -191,8 +192,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     points = [parse_point(text, args.cycles) for text in args.points]
     path = args.out / f"cpu_schedule_{args.task}_{args.tag}.json"
     data = json.loads(path.read_text()) if path.is_file() else {
-        "benchmark": "cpu_schedule", "task": args.task, "machine": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(), "rows": [],
+        "benchmark": "cpu_schedule", "task": args.task, "cpu_count": os.cpu_count(), "rows": [],
     }  # fmt: skip
     for point in points:
         for seed in args.seeds:

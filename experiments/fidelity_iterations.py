@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 
 import envs
 from envs.fetch import fidelity
+from phes_jax import report
 
 
 def replay(task: str, iterations: int, ls_iterations: int, overrides: dict | None = None) -> dict:
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
             "iterations": it,
             "ls_iterations": ls,
             "overrides": overrides,
-            "device": platform.processor() or platform.machine(),
+            "device": report.host()["cpu"],
             "jax": jax.__version__,
             "sequences_mm": replay(args.task, it, ls, overrides),
         }

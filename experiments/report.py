@@ -93,6 +93,7 @@ class Run:
       transfer: ``transfer.json`` (``phes_jax.evaluate``: the policies on MJX and on the original), or None.
       seed_configs: for the runs of a grid with ``seed_runs``, pooled here: each seed's ``config.json`` by seed;
         None for one run of vmapped seeds.
+      seed_summaries: likewise each seed's ``summary.json`` by seed (None for one run of vmapped seeds).
     """
 
     task: str
@@ -103,6 +104,7 @@ class Run:
     attention: dict[str, Any] | None
     transfer: dict[str, Any] | None = None
     seed_configs: dict[int, dict[str, Any]] | None = None
+    seed_summaries: dict[int, dict[str, Any]] | None = None
 
     def curve(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(epochs [E], env steps per seed [E], values [E, seeds])`` of ``key``."""
@@ -161,7 +163,8 @@ def pool_seeds(task: str, name: str, folders: dict[int, Path]) -> Run:
                 joined[backend] = {**transfers[0][backend], "success": success, "mean": float(np.mean(success))}
             else:
                 joined.pop(backend, None)
-    return Run(task, name, rows, summary, configs[min(configs)], attention, joined, configs)
+    return Run(task, name, rows, summary, configs[min(configs)], attention, joined, configs,
+               dict(zip(sorted(folders), summaries)))  # fmt: skip
 
 
 def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
@@ -465,6 +468,34 @@ def task_section(ctx: Context, task: str) -> str:
     return "\n\n".join(parts)
 
 
+def seeds_section(ctx: Context, task: str) -> str:
+    """One row per seed run of the main experiments on ``task`` (a grid with ``seed_runs``): when it first
+    evaluated at 90%, where it ended, how it played on both envs, and its speed with the host it ran on."""
+    rows = []
+    for name in ctx.grid.experiments:
+        r = ctx.get(task, name)
+        if r is None or r.seed_summaries is None:
+            continue
+        t, played = r.transfer, {}
+        if t is not None and all(b in t for b in evaluate.BACKENDS):  # joined seed by seed (pool_seeds)
+            played = dict(zip(sorted(r.seed_summaries), zip(*(t[b]["success"] for b in evaluate.BACKENDS))))
+        for seed, summary in sorted(r.seed_summaries.items()):
+            mine = [row for row in r.rows if row["seed"] == seed]
+            epoch, steps = run_report.first_reaching(mine)
+            _, values = run_report.by_epoch(mine, SUCCESS)
+            rows.append([
+                name, str(seed), "not reached" if epoch is None else f"{steps:,} (epoch {epoch})",
+                f"{values[-1, 0]:.2f}", f"{values.max():.2f}",
+                " / ".join(f"{x:.2f}" for x in played[seed]) if seed in played else "not played",
+                f"{summary['sps_median']:,.0f}", _minutes(summary["wall_time_s"]), run_report.host_label(summary),
+            ])  # fmt: skip
+    header = [
+        "run", "seed", "env steps to 90% (epoch)", "final success", "best evaluation",
+        "played: project / original", "env steps/s", "wall time", "host",
+    ]  # fmt: skip
+    return f"{ctx.heading}## {task}, each seed run\n\n" + markdown_table(header, rows) if rows else ""
+
+
 def aggregate_section(ctx: Context) -> str:
     """IQM over runs and tasks and probability of improvement over E0, stratified over the tasks all share."""
     tasks = [
@@ -703,7 +734,7 @@ def cpu_part(ctx: Context, previous: str | None) -> str:
     return "\n\n".join([
         f"## {CPU_SECTION}\n\nIts own configuration, not pooled with the GPU grid above: {ctx.grid.description}",
         settings_section(ctx),
-        "\n\n".join(task_section(ctx, t) for t in ctx.grid.task_names),
+        "\n\n".join(part for t in ctx.grid.task_names for part in (task_section(ctx, t), seeds_section(ctx, t)) if part),
         f"{ctx.heading}# Probability of improvement over E0\n\n"
         + (f"![probability of improvement, CPU schedule]({figure.name})" if figure else "No pair with E0 has results yet."),
         transfer_section(ctx),

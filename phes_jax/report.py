@@ -7,6 +7,8 @@ redrawn from a run folder at any time.
 from __future__ import annotations
 
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -159,6 +161,27 @@ def summarize(rows: Sequence[dict[str, Any]], extra: dict[str, Any]) -> dict[str
     }
 
 
+def host(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict[str, Any]:
+    """The machine a run or benchmark ran on, for reading its wall clock and env steps/s.
+
+    Returns:
+      ``cpu``: the CPU model (``cpuinfo``'s first ``model name``; where that file has none, ``platform.processor()``,
+      else the architecture); ``cpus``: the CPUs this process may run on (where the OS does not say, all of them).
+    """
+    model = ""
+    if cpuinfo.is_file():
+        lines = cpuinfo.read_text(errors="replace").splitlines()
+        model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "")
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": model or platform.processor() or platform.machine(), "cpus": cpus}
+
+
+def host_label(summary: dict[str, Any]) -> str:
+    """``"<cpu model>, <n> CPUs"`` from a summary's ``host`` (``host()``), or ``"not recorded"``."""
+    machine = summary.get("host")
+    return f"{machine['cpu']}, {machine['cpus']} CPUs" if machine else "not recorded"
+
+
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
     """Writes ``summary`` as indented JSON."""
     Path(path).write_text(json.dumps(summary, indent=2) + "\n")
@@ -173,6 +196,8 @@ __all__ = [
     "bootstrap_ci",
     "by_epoch",
     "first_reaching",
+    "host",
+    "host_label",
     "plot_curves",
     "reaches",
     "success_keys",

@@ -669,6 +669,7 @@ def execute(plan: Plan) -> int:
         "params": counts,
         "compile_s": compile_s,
         "device": jax.devices()[0].device_kind,
+        "host": report.host(),
         "physics": trainer.env.physics,
         "devices": mesh.size,
         "processes": jax.process_count(),

@@ -646,6 +646,8 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
             config["batch_size"] = 128
         (folder / run.CONFIG_FILE).write_text(json.dumps(config))
         summary = report.summarize(rows, {"params": {"total": 280_325}, "compile_s": 10.0, "device": "cpu"})
+        if (name, seed) == ("E0", 1):  # the only run with its host recorded
+            summary["host"] = {"cpu": "Some CPU", "cpus": 2}
         report.write_summary(folder / run.SUMMARY_FILE, summary)
         (folder / ablation.TRANSFER_FILE).write_text(json.dumps({
             "env": "FetchPush", "epoch": 2, "episodes": 100, "seed": 0, "runs": ["seed 0"],
@@ -667,6 +669,14 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     row = table_row(cpu_text, "### FetchPush", "E0")
     assert row[1] == "3" and row[3].startswith("0.500 [")  # the mean of three (IQM trims none of 3)
     assert table_row(cpu_text, "### FetchPush", "E2")[1] == "2"
+    # each seed run on its own row: its 90% (seed-mean success final * epoch / 2), ends, plays, speed and host
+    block = cpu_text.split("#### FetchPush, each seed run", 1)[1].split("####", 1)[0]
+    seeds = {tuple(cells[:2]): cells[2:] for line in block.splitlines() if line.startswith("| E")
+             for cells in [line.strip("| ").split(" | ")]}  # fmt: skip
+    assert list(seeds) == [("E0", "0"), ("E0", "1"), ("E0", "2"), ("E2", "0"), ("E2", "1"), ("E3", "0")]
+    assert seeds["E0", "1"] == ["not reached", "0.50", "0.50", "0.50 / 0.40", "1,100", "0.3 min", "Some CPU, 2 CPUs"]
+    assert seeds["E2", "0"][:4] == ["16,000 (epoch 2)", "0.90", "0.90", "0.90 / 0.80"]
+    assert seeds["E0", "0"][-1] == "not recorded"
     settings = table_row(cpu_text, "### Settings", "FetchPush | E0")
     assert settings[7] == "3 (a run each)"  # the pooled seed runs, not one run's config seeds
     missing = cpu_text.split("Missing and mismatched pairs", 1)[1]

@@ -188,8 +188,24 @@ def test_a_run_writes_every_output(finished):
     assert final["mean"] == pytest.approx(np.mean([r["eval/success"] for r in rows if r["epoch"] == 6]))
     assert final["ci95"][0] <= final["mean"] <= final["ci95"][1]
     assert summary["params"]["actor"] > 0 and summary["sps_median"] > 0 and summary["wall_time_s"] > 0
+    assert summary["host"] == report.host()  # this machine, which trained it
     assert json.loads((out / run.CONFIG_FILE).read_text())["env"] == "PointReach"
     assert "final eval success" in proc.stderr
+
+
+def test_host_names_the_cpu_model_and_the_cpus_this_process_may_use(tmp_path, monkeypatch):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: Vendor\nmodel name\t: Model X 9000 @ 3.0GHz\n\n"
+                       "processor\t: 1\nmodel name\t: Model X 9000 @ 3.0GHz\n")  # fmt: skip
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False)
+    assert report.host(cpuinfo) == {"cpu": "Model X 9000 @ 3.0GHz", "cpus": 3}
+    # without a model name (another OS, a CPU whose /proc/cpuinfo has none): what platform says, else the architecture
+    monkeypatch.setattr(platform, "processor", lambda: "")
+    assert report.host(tmp_path / "absent")["cpu"] == platform.machine() != ""
+    cpuinfo.write_text("processor\t: 0\nHardware\t: board\n")
+    assert report.host(cpuinfo)["cpu"] == platform.machine()
+    assert report.host_label({"host": {"cpu": "Model X", "cpus": 2}}) == "Model X, 2 CPUs"
+    assert report.host_label({"device": "cpu"}) == "not recorded"
 
 
 @pytest.mark.slow
