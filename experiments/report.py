@@ -42,6 +42,8 @@ from phes_jax import evaluate, run, runlog  # noqa: E402
 PROG = "experiments.report"
 REPORT = "REPORT.md"
 REFERENCE = "E0"
+# The 2 x 2's other two contrasts, beside each run against E0: one factor changed, the other on in both.
+CONTRASTS = (("E3", "E1", "Attention, both with PHES"), ("E3", "E2", "PHES, both with attention"))
 SANITY_TASKS = ("FetchReach",)  # reported, but left out of the across-task aggregates
 SUCCESS, HELDOUT, TARGET = run_report.SUCCESS, run_report.HELDOUT_SUCCESS, run_report.TARGET
 LEVEL = 0.95
@@ -441,17 +443,17 @@ def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final
 
 
 def comparison_facts(ctx: Context, task: str) -> list[str]:
-    """Sentences comparing E1/E2/E3 with E0 on ``task``, from the intervals alone."""
-    ref = ctx.get(task, REFERENCE)
-    if ref is None:
-        return []
+    """Sentences comparing E1/E2/E3 with E0 on ``task``, then the ``CONTRASTS`` (E3 with E1 and with E2), each
+    from the intervals alone and with the epochs of 90% mean success; pairs with a side not run are left out."""
+    pairs = [(name, REFERENCE, "") for name in ctx.grid.experiments if name != REFERENCE]
+    pairs += [(a, b, f"{label}: ") for a, b, label in CONTRASTS]
     facts = []
-    for name in ctx.grid.experiments:
-        r = ctx.get(task, name)
-        if name == REFERENCE or r is None:
+    for a, b, label in pairs:
+        runs = ctx.get(task, a), ctx.get(task, b)
+        if any(r is None for r in runs):
             continue
-        reach = [_epoch(run_report.first_reaching(x.rows)[0]) for x in (r, ref)]
-        facts.append(f"{compare(ctx, r, ref)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}.")
+        reach = [_epoch(run_report.first_reaching(x.rows)[0]) for x in runs]
+        facts.append(f"{label}{compare(ctx, *runs)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}.")
     return facts
 
 

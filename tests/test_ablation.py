@@ -687,6 +687,10 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     # one seed has no interval: the sentence gives the two values and says so, with no overlap or P(E3 > E0)
     assert "E3 vs E0: final success 0.600 vs 0.500 (1 and 3 seeds: no interval or probability of improvement yet)" in cpu_text
     assert "E2 vs E0: final success IQM" in cpu_text and "P(E3 > E0)" not in cpu_text
+    # the 2 x 2's other contrasts: PHES with attention on in both (E3 vs E2), the one without E1 left out
+    assert "- PHES, both with attention: E3 vs E2: final success 0.600 vs 0.800 (1 and 2 seeds: no interval or " \
+           "probability of improvement yet); epoch of 90% mean success: not reached vs not reached." in cpu_text  # fmt: skip
+    assert "E3 vs E1" not in cpu_text and "Attention, both with PHES" not in cpu_text
     assert (gpu_results / "cpu_curves_FetchPush.png").is_file()
     assert cpu_text.count("### Conclusion") == 1 and "Kept." in cpu_text
     assert "Kept." not in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]  # the GPU grid's conclusion is apart
