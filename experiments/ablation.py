@@ -9,7 +9,8 @@ identical for every main experiment of a task) and the controls. A control is
 a preset with extra config keys (``set``, for all its tasks, and per task),
 applied after the task's settings unless ``"task_settings": false``; a
 ``workers`` entry (``baselines`` only) sets the OpenAI baselines schedule of
-that many MPI workers (``baselines_schedule``).
+that many MPI workers (``baselines_schedule``). The report compares a control
+with its preset's run and with the main experiments it names in ``versus``.
 
 Every selected pair runs as ``python -m phes_jax.run --exp EXP --env TASK
 --seeds N --size full --set KEY=VALUE ... --out RUNS/TASK/NAME`` (the seeds
@@ -101,7 +102,7 @@ GRID_KEYS = {"description", "seeds", "seed_runs", "experiments", "tasks", "contr
 ORDER_KEYS = {"tasks", "experiments"}
 # where an estimate and the measured minutes disagree by more than this share, the driver says so
 ESTIMATE_TOLERANCE = 0.2
-CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings"}
+CONTROL_KEYS = {"exp", "about", "set", "tasks", "task_settings", "versus"}
 TODO, RESUME, DONE, STALE = "todo", "resume", "done", "stale"
 SEED_FOLDER = "seed"
 # --cost-profile none: --budget without a cost model
@@ -144,6 +145,7 @@ class Control:
       settings: ``task -> ((config key, value), ...)`` for each of its tasks, its
         ``set`` keys first, then the task's own (a ``workers`` entry expanded).
       task_settings: whether the grid's task settings apply first.
+      versus: main experiments, besides ``exp``, the report compares it with.
     """
 
     name: str
@@ -151,6 +153,7 @@ class Control:
     about: str
     settings: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]
     task_settings: bool
+    versus: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,7 +248,8 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
 
     Raises:
       ConfigError: an unknown field, task, experiment or preset, a control task
-        that is not a grid task, a name used twice, or ``workers`` outside ``baselines``.
+        that is not a grid task, a name used twice, ``workers`` outside ``baselines``, or a
+        ``versus`` name that is not a main experiment.
     """
     unknown = sorted(set(data) - GRID_KEYS)
     if unknown:
@@ -298,7 +302,11 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
         task_settings = spec.get("task_settings", True)
         if not isinstance(task_settings, bool):
             raise cfg.ConfigError(f"{where}: 'task_settings' must be true or false, got {task_settings!r}")
-        controls.append(Control(name, exp, str(spec.get("about", "")), tuple(settings), task_settings))
+        versus = _names(spec.get("versus", []), f"{where} 'versus'")
+        for other in versus:
+            if other not in experiments:
+                raise cfg.ConfigError(f"{where} 'versus': {other!r} is not a main experiment ({experiments})")
+        controls.append(Control(name, exp, str(spec.get("about", "")), tuple(settings), task_settings, tuple(versus)))
     return Grid(
         seeds=seeds,
         experiments=tuple(experiments),

@@ -549,8 +549,9 @@ def plot_improvement(ctx: Context) -> Path | None:
 
 
 def controls_section(ctx: Context) -> str:
-    """Each control beside the main run of its preset, per task."""
-    parts = ["## Controls"]
+    """Each control beside the main run of its preset and of the main experiments it is set ``versus``, per task."""
+    head = f"{ctx.heading}# Controls"
+    parts = [head]
     for name, control in ctx.controls.items():
         if control.exp == "baselines":
             continue
@@ -558,15 +559,16 @@ def controls_section(ctx: Context) -> str:
             r = ctx.get(task, name)
             if r is None or ctx.kind(r) != "control":
                 continue
-            ref = ctx.get(task, control.exp)
-            rows = [run_row(ctx, x) for x in (r, ref) if x is not None]
-            text = [f"### {task}: {name}", control.about, markdown_table(RUN_HEADER, rows)]
-            if ref is not None:
-                text.append(f"- {compare(ctx, r, ref)}.")
-            else:
-                text.append(f"- {control.exp} on {task}: not run, nothing to compare with.")
+            refs = {other: ctx.get(task, other) for other in (control.exp, *control.versus)}
+            rows = [run_row(ctx, x) for x in (r, *refs.values()) if x is not None]
+            text = [f"{ctx.heading}## {task}: {name}", control.about, markdown_table(RUN_HEADER, rows)]
+            for other, ref in refs.items():
+                if ref is not None:
+                    text.append(f"- {compare(ctx, r, ref)}.")
+                else:
+                    text.append(f"- {other} on {task}: not run, nothing to compare with.")
             parts.append("\n\n".join(text))
-    return "\n\n".join(parts) if len(parts) > 1 else "## Controls\n\nNo control has results yet."
+    return "\n\n".join(parts) if len(parts) > 1 else f"{head}\n\nNo control has results yet."
 
 
 def baselines_section(ctx: Context) -> str:
@@ -731,7 +733,8 @@ CPU_CONCLUSION_START = CONCLUSION_START.replace("conclusion:", "conclusion of th
 
 def cpu_part(ctx: Context, previous: str | None) -> str:
     """The report of the CPU grid (``experiments/ablation_cpu.json``): its own settings, experiments, curves,
-    probability of improvement, transfer, attention weights, missing runs and conclusion, under one ``##`` section."""
+    probability of improvement, controls, transfer, attention weights, missing runs and conclusion, under one ``##``
+    section."""
     figure = plot_improvement(ctx)
     return "\n\n".join([
         f"## {CPU_SECTION}\n\nIts own configuration, not pooled with the GPU grid above: {ctx.grid.description}",
@@ -739,6 +742,7 @@ def cpu_part(ctx: Context, previous: str | None) -> str:
         "\n\n".join(part for t in ctx.grid.task_names for part in (task_section(ctx, t), seeds_section(ctx, t)) if part),
         f"{ctx.heading}# Probability of improvement over E0\n\n"
         + (f"![probability of improvement, CPU schedule]({figure.name})" if figure else "No pair with E0 has results yet."),
+        controls_section(ctx),
         transfer_section(ctx),
         attention_section(ctx),
         missing_section(ctx),

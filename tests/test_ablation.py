@@ -168,6 +168,8 @@ def test_seed_runs_are_one_run_per_seed_in_seed_order_with_their_own_folders(tmp
         ({"controls": {"E0": {"exp": "E0", "tasks": {"PointReach": {}}}}}, "main experiment's"),
         ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {}}, "sett": {}}}}, "unknown field"),
         ({"seed_runs": "yes"}, "'seed_runs' must be true or false"),
+        ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {}}, "versus": ["E2"]}}}, "'versus': 'E2' is not a main"),
+        ({"controls": {"x": {"exp": "E0", "tasks": {"PointReach": {}}, "versus": "E0"}}}, "expected a list of names"),
     ],
 )
 def test_bad_grid_files(change, message):
@@ -629,11 +631,26 @@ def test_sigterm_stops_the_driver_and_the_pair_it_runs(tmp_path):
     run.hold_run_folder(folder).close()
 
 
+def test_the_cpu_grids_controls_change_alpha_only():
+    cpu_grid = ablation.load_grid(ablation.CPU_GRID)
+    jobs = {(j.task, j.name, j.seed): j for j in ablation.jobs(cpu_grid)}
+    for control, exp, versus in (("E3-alpha0", "E3", "E2"), ("E1-alpha0", "E1", "E0")):
+        spec = next(c for c in cpu_grid.controls if c.name == control)
+        assert (spec.exp, spec.versus, [t for t, _ in spec.settings]) == (exp, (versus,), ["FetchPush"])
+        for seed in range(cpu_grid.seeds):
+            mine, theirs = (flat(ablation.resolve(jobs[("FetchPush", n, seed)])) for n in (control, exp))
+            assert {k for k, v in mine.items() if theirs[k] != v} == {"replay.alpha"} and mine["replay.alpha"] == 0.0
+            assert mine["replay.kind"] == "phes" and mine["seed"] == seed
+        other = flat(ablation.resolve(jobs[("FetchPush", versus, 0)]))
+        assert {k for k, v in mine.items() if other[k] != v} >= {"replay.kind", "replay.alpha", "seed"}
+
+
 def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     cpu_grid = ablation.load_grid(ablation.CPU_GRID)
     assert cpu_grid.seed_runs and cpu_grid.task_names == ["FetchPush", "FetchPickAndPlace"]
     cpu_results = tmp_path / "cpu"
-    finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7, ("E3", 0): 0.6}
+    finals = {("E0", 0): 0.2, ("E0", 1): 0.5, ("E0", 2): 0.8, ("E2", 0): 0.9, ("E2", 1): 0.7, ("E3", 0): 0.6,
+              ("E3-alpha0", 0): 0.4, ("E3-alpha0", 1): 0.3}  # fmt: skip
     for (name, seed), final in finals.items():
         job = next(j for j in ablation.jobs(cpu_grid) if (j.name, j.seed) == (name, seed))
         folder = job.folder(cpu_results)
@@ -692,5 +709,12 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
            "probability of improvement yet); epoch of 90% mean success: not reached vs not reached." in cpu_text  # fmt: skip
     assert "E3 vs E1" not in cpu_text and "Attention, both with PHES" not in cpu_text
     assert (gpu_results / "cpu_curves_FetchPush.png").is_file()
+    # a control beside its preset's run and the main experiment it is set against
+    control = cpu_text.split("#### FetchPush: E3-alpha0", 1)[1].split("\n### ", 1)[0]
+    assert [table_row(control, "| run |", n)[1] for n in ("E3-alpha0", "E3", "E2")] == ["2", "1", "2"]
+    assert "- E3-alpha0 vs E3: final success 0.350 vs 0.600 (2 and 1 seeds: no interval" in control
+    assert "- E3-alpha0 vs E2: final success IQM 0.350 [" in control and "P(E3-alpha0 > E2) = 0.000 [" in control
+    assert "#### FetchPush: E1-alpha0" not in cpu_text  # no results yet: no section of its own
+    assert "| FetchPush | E1-alpha0/seed0 | not run |" in missing and "| FetchPush | E3-alpha0/seed0 |" not in missing
     assert cpu_text.count("### Conclusion") == 1 and "Kept." in cpu_text
     assert "Kept." not in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]  # the GPU grid's conclusion is apart
