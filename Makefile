@@ -108,14 +108,15 @@ docs: install
 # packages), ref.tgz (the original gymnasium-robotics envs, for bench_envs and evaluate) and warp/
 # (warp-lang 1.18.0, MJX-Warp's runtime: its wheel less the CPU JIT, warp.so xz-compressed, in
 # WARP_PARTS files; experiments/gpu/warp-parts.sh: minutes the first time, then cached).
-# experiments/gpu_benchmarks.sh unpacks and installs them. The MuJoCo viewer (experimental/), MJX's test
-# data and the asset trees of non-Fetch robots are left out to keep the bundle small (gymnasium_robotics
-# imports pettingzoo for its multi-agent envs at import time, so it is packed too).
+# experiments/gpu_benchmarks.sh unpacks and installs them; a rebuild keeps .gpu/cache/ (docs/GPU.md).
+# The MuJoCo viewer (experimental/), MJX's test data and the asset trees of non-Fetch robots are left out
+# to keep the bundle small (gymnasium_robotics imports pettingzoo for its multi-agent envs at import time,
+# so it is packed too).
 WARP_PARTS ?= 2
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
-	rm -rf .gpu && mkdir -p .gpu/site .gpu/ref
+	rm -rf .gpu/site .gpu/ref .gpu/site.tgz .gpu/ref.tgz .gpu/warp && mkdir -p .gpu/site .gpu/ref
 	$(GPU_PIP) --target .gpu/site mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 jaxopt==0.8.5 trimesh==5.2.5 \
 		tensorboardX==2.6.5 glfw==2.11.1 pyopengl==4.0.0 ml_collections==1.1.0
 	$(GPU_PIP) --target .gpu/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6 pettingzoo==1.28.0
