@@ -54,6 +54,10 @@ if [ -n "${PACK_TO:-}" ]; then
   packer=$!
 fi
 export PYTHONUNBUFFERED=1
+# MJX-Warp allocates its CUDA graphs outside XLA's memory pool: with XLA's default preallocation (75% of
+# the card) the 5-seed FetchPush cells failed on an H200 with "Warp CUDA error 2: out of memory" in
+# wp_cuda_graph_create_exec. Half the card for XLA leaves Warp room (train state of a cell: about 1 GB).
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.5}
 # seconds of each setup step and part, appended to OUT_DIR/timing.tsv (what a fresh host pays before its first figure)
 since() { awk -v a="$1" -v b="$EPOCHREALTIME" 'BEGIN { printf "%.1f", b - a }'; }
 stamp() { printf '%s\t%s\n' "$1" "$(since "$2")" >>"$out/timing.tsv"; }
