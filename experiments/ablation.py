@@ -25,9 +25,12 @@ attention weights of its last checkpoint too (``experiments.attention_plot``).
 A main experiment on a Fetch task is then played on the original
 gymnasium-robotics envs (``phes_jax.evaluate``, ``--transfer-episodes`` per seed,
 with ``--original-python``, the side environment of ``make reference-venv``) and
-its ``transfer.json`` lands beside the rest; a done pair that lacks one gets it
-from its run folder. ``--no-transfer`` leaves the transfer out (the report then
-lists it as not run).
+its ``transfer.json`` lands beside the rest; so is a generalization control (one
+whose settings include ``env.goal_box``), in both goal regions, the box and the
+rest of the range, each with ``--transfer-episodes`` per seed (``transfers``).
+A done pair that lacks a ``transfer.json`` gets it from its run folder.
+``--no-transfer`` leaves the transfer out (the report then lists it as not
+run).
 
 ``--budget MINUTES`` runs only what fits that much GPU time by the cost model
 (``experiments.cost`` and the committed profile record): the owed pairs (not
@@ -108,7 +111,8 @@ SEED_FOLDER = "seed"
 # --cost-profile none: --budget without a cost model
 NO_PROFILE = "none"
 # what --budget keeps back, after a pair's training, for playing it on the original envs (100 episodes of 5 seeds
-# took under a minute on the CPU of a GPU host), and the least time left in which it starts another pair
+# took under a minute on the CPU of a GPU host; a generalization control plays twice as many, one set per goal
+# region), and the least time left in which it starts another pair
 TRANSFER_RESERVE_S = 60.0
 MIN_EPOCH_S = 60.0
 
@@ -473,7 +477,8 @@ def copy_results(job: Job, runs_dir: Path, results_dir: Path) -> Path:
 
 @dataclasses.dataclass(frozen=True)
 class Transfer:
-    """How main experiments on Fetch tasks are played on the original envs after training.
+    """How main experiments and generalization controls on Fetch tasks are played on the original envs after
+    training.
 
     Attributes:
       python: the side environment's python (gymnasium-robotics 1.4.2).
@@ -484,9 +489,20 @@ class Transfer:
     episodes: int
 
 
+def generalizes(job: Job) -> bool:
+    """Whether the job trains on part of the goal range: its settings set ``env.goal_box`` (not to null)."""
+    return any(key == "env.goal_box" and value is not None for key, value in job.settings)
+
+
 def transfers(job: Job) -> bool:
-    """Whether the job's policies are played on the original envs: main experiments on Fetch tasks."""
-    return job.group == MAIN and job.task in FETCH_TASKS
+    """Whether the job's policies are played on the original envs: main experiments and generalization controls
+    (``generalizes``; played in both goal regions) on Fetch tasks."""
+    return job.task in FETCH_TASKS and (job.group == MAIN or generalizes(job))
+
+
+def transfer_reserve(job: Job) -> float:
+    """Seconds ``--budget`` keeps back after the job's training for playing it on the original envs."""
+    return TRANSFER_RESERVE_S * (2 if generalizes(job) else 1) if transfers(job) else 0.0
 
 
 def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfer, python: str) -> int:
@@ -741,7 +757,7 @@ def run_budget(
     failed, ran, paused, applied = [], [], [], []
     for entry in owed:
         job = entry[0]
-        reserve = TRANSFER_RESERVE_S if transfer is not None and transfers(job) else 0.0
+        reserve = transfer_reserve(job) if transfer is not None else 0.0
         left = args.budget * 60.0 - (time.monotonic() - started) - reserve
         # the plan again with the minutes actually left: a run that took less than its estimate leaves them to the next
         share = budget_shares([entry], max(left, 0.0) / 60.0)[0]
@@ -803,14 +819,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--original-python",
         default=evaluate.DEFAULT_ORIGINAL_PYTHON,
         help="python of the side environment with gymnasium-robotics 1.4.2 (make reference-venv), which plays the "
-        f"main experiments' policies on the original envs (default: {evaluate.DEFAULT_ORIGINAL_PYTHON})",
+        "policies of the main experiments and the generalization controls on the original envs (default: "
+        f"{evaluate.DEFAULT_ORIGINAL_PYTHON})",
     )
     p.add_argument(
         "--transfer-episodes",
         type=run.number(int, 1),
         default=100,
         metavar="N",
-        help="episodes per seed on the original envs (default: 100)",
+        help="episodes per seed on the original envs (a generalization control: per seed and goal region) "
+        "(default: 100)",
     )
     p.add_argument("--no-transfer", action="store_true", help="do not play the policies on the original envs")
     p.add_argument(
@@ -873,7 +891,8 @@ def _run(argv: Sequence[str] | None) -> int:
         if transfer and not args.dry_run and any(map(transfers, selected)) and not Path(transfer.python).is_file():
             raise cfg.ConfigError(
                 f"--original-python {transfer.python} does not exist: make reference-venv builds the side "
-                "environment that plays the main experiments on the original envs (or pass --no-transfer)"
+                "environment that plays the main experiments and the generalization controls on the original envs "
+                "(or pass --no-transfer)"
             )
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -218,11 +218,17 @@ def test_states_skip_done_flag_stale_resume_interrupted(tmp_path, capsys):
 # ---------------------------------------------------------------- the generalization option
 
 
-def test_main_fetch_experiments_are_played_on_the_original_after_training(tmp_path, monkeypatch, capsys):
+def test_main_fetch_experiments_and_generalization_controls_are_played_on_the_original_after_training(
+    tmp_path, monkeypatch, capsys
+):
     grid_file = tmp_path / "grid.json"
     grid_file.write_text(json.dumps({
         "seeds": 2, "experiments": ["E0", "E2"], "tasks": {"FetchReach": TINY, "PointReach": TINY},
-        "controls": {"E1-alpha0": {"exp": "E1", "set": {"replay.alpha": 0.0}, "tasks": {"FetchReach": {}}}},
+        "controls": {
+            "E1-alpha0": {"exp": "E1", "set": {"replay.alpha": 0.0}, "tasks": {"FetchReach": {}}},
+            "gen-E0": {"exp": "E0", "set": {"env.goal_box": [-0.15, 0.15, -0.15, 0.0]},
+                       "tasks": {"FetchReach": {}, "PointReach": {"env.goal_box": LEFT_HALF}}},
+        },
     }))  # fmt: skip
     grid = ablation.load_grid(grid_file)
     runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
@@ -249,14 +255,20 @@ def test_main_fetch_experiments_are_played_on_the_original_after_training(tmp_pa
     assert ablation.main(argv) == 1
     assert "FetchReach E2 (no transfer.json, and no run folder to play it from" in capsys.readouterr().err
     plays = [c for c in commands if c[2] == "phes_jax.evaluate"]
-    assert len(plays) == 1  # FetchReach E0 only: not PointReach, not the control, not the done E2 without a run
-    play = plays[0]
-    assert play[3] == str(runs_dir / "FetchReach" / "E0")
-    assert play[play.index("--out") + 1] == str(results_dir / "FetchReach" / "E0" / ablation.TRANSFER_FILE)
-    assert play[play.index("--original-python") + 1] == str(python)
-    assert play[play.index("--episodes") + 1] == "7"
+    # FetchReach E0 and the goal-box control (evaluate plays both its regions): not PointReach, not the alpha
+    # control, not the done E2 without a run folder
+    assert [c[3] for c in plays] == [str(runs_dir / "FetchReach" / name) for name in ("E0", "gen-E0")]
+    for play, name in zip(plays, ("E0", "gen-E0")):
+        assert play[play.index("--out") + 1] == str(results_dir / "FetchReach" / name / ablation.TRANSFER_FILE)
+        assert play[play.index("--original-python") + 1] == str(python)
+        assert play[play.index("--episodes") + 1] == "7"
+        assert "--region" not in play  # a goal-box run plays both regions by default
     trained = [c[c.index("--env") + 1] + " " + c[c.index("--exp") + 1] for c in commands if c[2] == "phes_jax.run"]
-    assert sorted(trained) == ["FetchReach E0", "FetchReach E1", "PointReach E0", "PointReach E2"]
+    assert sorted(trained) == ["FetchReach E0", "FetchReach E0", "FetchReach E1", "PointReach E0", "PointReach E0",
+                               "PointReach E2"]  # fmt: skip
+    jobs = {(j.task, j.name): j for j in ablation.jobs(grid)}
+    assert [ablation.transfer_reserve(jobs[k]) for k in [("FetchReach", "E0"), ("FetchReach", "gen-E0"),
+            ("FetchReach", "E1-alpha0"), ("PointReach", "gen-E0")]] == [60.0, 120.0, 0.0, 0.0]  # fmt: skip
 
     # a done pair whose run folder is still there gets its transfer without training again
     commands.clear()
@@ -265,6 +277,11 @@ def test_main_fetch_experiments_are_played_on_the_original_after_training(tmp_pa
     (reach_e2.folder(runs_dir) / "checkpoints").mkdir(parents=True)
     assert ablation.main([*argv, "--tasks", "FetchReach", "--exps", "E2"]) == 0
     assert [c[2] for c in commands] == ["phes_jax.evaluate"]
+    # so does a done generalization control
+    commands.clear()
+    (results_dir / "FetchReach" / "gen-E0" / ablation.TRANSFER_FILE).unlink(missing_ok=True)
+    assert ablation.main([*argv, "--tasks", "FetchReach", "--controls", "gen-E0"]) == 0
+    assert [(c[2], c[3]) for c in commands] == [("phes_jax.evaluate", str(runs_dir / "FetchReach" / "gen-E0"))]
     # without the side environment the grid stops before running anything, unless told to leave transfers out
     commands.clear()
     missing = [*argv[:-4], "--original-python", str(tmp_path / "nowhere")]
