@@ -10,7 +10,10 @@ batches (as in training), with compilation excluded and reported separately:
   step (training does the last two once per cycle of 40 updates, so this is
   an upper bound).
 
-Per-update time is the median over repeats of (scan time / steps). Variants:
+Per-update time is the median over repeats of (scan time / steps); beside it,
+the FLOPs of one update by XLA's cost analysis and the time per FLOP against
+the MLP's at the same batch and measure (``per_flop_ratio_to_mlp``). The file
+records the host and the load average before and after. Variants:
 
 * ``mlp``: baselines 3 x 256 concat MLPs;
 * ``attn``: cross-attention, default widths (embed 64, 4 heads, ff 128, head 3 x 256);
@@ -37,6 +40,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
 import time
 from functools import partial
@@ -50,7 +54,7 @@ import numpy as np
 import optax
 
 import envs
-from phes_jax import ddpg, networks
+from phes_jax import ddpg, networks, report
 from phes_jax.types import Transition
 
 ATTENTION = networks.NetworkConfig(kind="attention")
@@ -103,7 +107,7 @@ def random_batches(seed: int, steps: int, batch: int, sizes: dict) -> Transition
 def time_update(
     agent: ddpg.Agent, init: Callable, batch: int, steps: int, repeats: int, full: bool, sizes: dict
 ) -> dict:
-    """Compile time and median ms per update of ``steps`` scanned updates at ``batch``.
+    """Compile time, median ms per update of ``steps`` scanned updates at ``batch``, and XLA's FLOPs of one update.
 
     ``init`` is the jitted ``agent.init``; each call starts from a fresh state (it is donated).
     """
@@ -124,6 +128,9 @@ def time_update(
     t0 = time.perf_counter()
     compiled = run.lower(state, batches).compile()
     compile_s = time.perf_counter() - t0
+    # XLA's cost analysis counts a loop's body once: the FLOPs of one update come from one step, compiled alone.
+    one = jax.jit(step).lower(state, jax.tree.map(lambda x: x[0], batches)).compile().cost_analysis()
+    flops = float((one[0] if isinstance(one, list) else one)["flops"])
     state, out = compiled(state, batches)
     jax.block_until_ready((state, out))
     times = []
@@ -134,7 +141,7 @@ def time_update(
         times.append((time.perf_counter() - t0) / steps * 1e3)
     if not np.isfinite(np.asarray(out)).all():
         raise FloatingPointError(f"non-finite loss in the benchmark at batch {batch}")
-    return {"compile_s": compile_s, "ms_per_update": float(np.median(times)), "ms_repeats": times}
+    return {"compile_s": compile_s, "ms_per_update": float(np.median(times)), "ms_repeats": times, "mflop_per_update": flops / 1e6}
 
 
 def plan(small: bool, batches: tuple[int, ...] | None) -> list[tuple[int, str]]:
@@ -148,17 +155,28 @@ def plan(small: bool, batches: tuple[int, ...] | None) -> list[tuple[int, str]]:
 
 def table(result: dict) -> str:
     """The printed summary: ms per update and the ratio to the MLP at the same batch and measure."""
-    ms = {(r["variant"], r["batch"], r["measure"]): r["ms_per_update"] for r in result["results"]}
+    rows = {(r["variant"], r["batch"], r["measure"]): r for r in result["results"]}
     lines = [
-        f"{result['device_kind']} ({result['platform']}), jax {result['jax']}, {result['env']}, ms per update",
-        f"{'variant':22s} {'params':>8s} {'batch':>6s} {'measure':>7s} {'ms':>8s} {'/mlp':>6s}",
+        f"{result['device_kind']} ({result['platform']}), jax {result['jax']}, {result['env']}, ms per update; "
+        "time per FLOP (XLA's cost analysis) against the MLP's",
+        f"{'variant':22s} {'params':>8s} {'batch':>6s} {'measure':>7s} {'ms':>8s} {'/mlp':>6s} {'MFLOP':>8s} "
+        f"{'ms/FLOP /mlp':>12s}",
     ]
-    for (name, batch, measure), value in sorted(ms.items(), key=lambda kv: (kv[0][2], kv[0][1])):
-        mlp = ms.get(("mlp", batch, measure))
-        ratio = f"{value / mlp:6.2f}" if mlp else f"{'-':>6s}"
+    for (name, batch, measure), r in sorted(rows.items(), key=lambda kv: (kv[0][2], kv[0][1])):
+        mlp = rows.get(("mlp", batch, measure))
+        ratio = f"{r['ms_per_update'] / mlp['ms_per_update']:6.2f}" if mlp else f"{'-':>6s}"
+        per_flop = f"{per_flop_ratio(r, mlp):12.2f}" if mlp else f"{'-':>12s}"
         params = result["variants"][name]["params"]["total"]
-        lines.append(f"{name:22s} {params:8d} {batch:6d} {measure:>7s} {value:8.3f} {ratio}")
+        lines.append(
+            f"{name:22s} {params:8d} {batch:6d} {measure:>7s} {r['ms_per_update']:8.3f} {ratio} "
+            f"{r['mflop_per_update']:8.1f} {per_flop}"
+        )
     return "\n".join(lines)
+
+
+def per_flop_ratio(row: dict, mlp: dict) -> float:
+    """A result row's time per FLOP over the MLP row's (same batch and measure)."""
+    return (row["ms_per_update"] / row["mflop_per_update"]) / (mlp["ms_per_update"] / mlp["mflop_per_update"])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -190,6 +208,8 @@ def main(argv: list[str] | None = None) -> None:
         "flax": flax.__version__,
         "optax": optax.__version__,
         "python": platform.python_version(),
+        "host": report.host(),
+        "load_before": os.getloadavg(),
         "small": small,
         "env": args.env,
         "sizes": sizes,
@@ -227,6 +247,13 @@ def main(argv: list[str] | None = None) -> None:
     result["ratio_to_mlp"] = {
         f"{v}/{b}/{m}": ms[(v, b, m)] / ms[("mlp", b, m)] for (v, b, m) in ms if v != "mlp" and ("mlp", b, m) in ms
     }
+    rows = {(r["variant"], r["batch"], r["measure"]): r for r in result["results"]}
+    result["per_flop_ratio_to_mlp"] = {
+        f"{v}/{b}/{m}": per_flop_ratio(r, rows[("mlp", b, m)])
+        for (v, b, m), r in rows.items()
+        if v != "mlp" and ("mlp", b, m) in rows
+    }
+    result["load_after"] = os.getloadavg()
     path.write_text(json.dumps(result, indent=2))
     print("\n" + table(result))
     print(f"wrote {path}")

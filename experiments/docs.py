@@ -397,13 +397,16 @@ def agent_costs(ctx: Context) -> str:
     rows = []
     for r in ctx.records("bench_agent*.json"):
         ms = update_ms(r)
+        per_flop = r.data.get("per_flop_ratio_to_mlp", {})
         for (variant, batch, measure), value in ms.items():
             v, mlp = r.data["variants"][variant], ms.get(("mlp", batch, measure))
+            ratio = per_flop.get(f"{variant}/{batch}/{measure}", 1.0 if variant == "mlp" and per_flop else None)
             rows.append((r, [
                 r.device, variant, network_text(v["network"]), num(v["params"]["total"]), num(batch), measure,
-                num(value, 3), num(value / mlp, 2) if mlp else "-",
+                num(value, 3), num(value / mlp, 2) if mlp else "-", "-" if ratio is None else num(ratio, 2),
             ]))  # fmt: skip
-    header = ["device", "variant", "network", "parameters", "batch", "measure", "ms per update", "x mlp"]
+    header = ["device", "variant", "network", "parameters", "batch", "measure", "ms per update", "x mlp",
+              "time per FLOP x mlp"]  # fmt: skip
     return tabled(ctx, header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
 
 

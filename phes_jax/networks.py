@@ -104,6 +104,16 @@ class NetworkConfig:
         )
 
 
+def tokenwise(layer: nn.Module, x: jax.Array) -> jax.Array:
+    """``layer`` applied to every token of ``x [..., tokens, features]`` as one 2-D array ``[rows, features]``.
+
+    The same numbers as ``layer(x)``: a ``Dense`` or ``LayerNorm`` acts on the last axis alone. On a CPU,
+    XLA runs the matmuls of 2-D operands (forward and gradients) much faster than those of 3-D ones.
+    """
+    y = layer(x.reshape(-1, x.shape[-1]))
+    return y.reshape(*x.shape[:-1], y.shape[-1])
+
+
 class MLP(nn.Module):
     """ReLU MLP as baselines' ``nn``: Xavier-uniform kernels, zero biases, linear output."""
 
@@ -190,10 +200,10 @@ class CrossAttentionBlock(nn.Module):
         if cfg.fold_goal_projection:
             kv = GoalTokens(self.goal_size, 2 * e, cfg.goal_tokens == "coordinates+goal", name="goal_kv")(goal)
         else:
-            kv = nn.Dense(2 * e, kernel_init=_xavier, name="kv")(goal_tokens)
+            kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), goal_tokens)
         k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
         v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
-        q = nn.Dense(e, kernel_init=_xavier, name="q")(x).reshape(*x.shape[:-1], h, e // h)
+        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), x).reshape(*x.shape[:-1], h, e // h)
         if cfg.attention_impl == "einsum":
             logits = jnp.einsum("...shd,...ghd->...hsg", q, k)
         else:  # [..., S, 1, H, d] * [..., 1, G, H, d] summed over d -> [..., H, S, G]
@@ -206,11 +216,10 @@ class CrossAttentionBlock(nn.Module):
             w = jnp.moveaxis(weights, -3, -1)
             attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
         attended = attended.reshape(x.shape)
-        x = nn.LayerNorm(name="ln_attn")(x + nn.Dense(e, kernel_init=_xavier, name="out")(attended))
-        ff = nn.Dense(e, kernel_init=_xavier, name="ff_out")(
-            nn.relu(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in")(x))
-        )
-        return nn.LayerNorm(name="ln_ff")(x + ff)
+        x = tokenwise(nn.LayerNorm(name="ln_attn"), x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended))
+        ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), x)
+        ff = tokenwise(nn.Dense(e, kernel_init=_xavier, name="ff_out"), nn.relu(ff_in))
+        return tokenwise(nn.LayerNorm(name="ln_ff"), x + ff)
 
 
 class CrossAttentionFusion(nn.Module):

@@ -299,3 +299,57 @@ def test_attention_readout_is_not_a_linear_map_of_the_goal():
     assert np.abs(d_out[0] + d_out[1] - 2 * d_out[2]).max() < 1e-5 * d_scale
     d_out_b, _ = _readout(obs_b, goals, n_keys=1)
     assert np.abs((d_out[0] - d_out[1]) - (d_out_b[0] - d_out_b[1])).max() < 1e-5 * d_scale
+
+
+def _reference_actor(params, config, obs, goal):
+    """The attention actor written out with plain ``jnp`` on ``[batch, tokens, features]`` arrays, from its params."""
+    p = params["params"]
+    f = p["fusion"]
+
+    def dense(q, x):
+        return x @ q["kernel"] + q["bias"]
+
+    def norm(q, x):
+        mean = x.mean(-1, keepdims=True)
+        var = ((x - mean) ** 2).mean(-1, keepdims=True)
+        return (x - mean) / jnp.sqrt(var + 1e-6) * q["scale"] + q["bias"]
+
+    st = f["state_tokens"]
+    x = jnp.stack([obs[:, t.start : t.stop] @ st["kernel"][t.start : t.stop] for t in OBJECT_TOKENS], 1) + st["type"]
+    gt = f["goal_tokens"]
+    tokens = goal[:, :, None] * gt["coordinate"]
+    if config.goal_tokens == "coordinates+goal":
+        tokens = jnp.concatenate([tokens, (goal @ gt["whole"])[:, None]], 1)
+    tokens = tokens + gt["type"]
+    e, h = config.embed_dim, config.heads
+    for i in range(config.attn_layers):
+        b = f[f"block_{i}"]
+        kv = dense(b["kv"], tokens)
+        k, v = kv[..., :e].reshape(*kv.shape[:2], h, -1), kv[..., e:].reshape(*kv.shape[:2], h, -1)
+        q = dense(b["q"], x).reshape(*x.shape[:2], h, -1)
+        w = jax.nn.softmax(jnp.einsum("bshd,bghd->bhsg", q, k) / np.sqrt(e // h), -1)
+        attended = jnp.einsum("bhsg,bghd->bshd", w, v).reshape(x.shape)
+        x = norm(b["ln_attn"], x + dense(b["out"], attended))
+        x = norm(b["ln_ff"], x + dense(b["ff_out"], jax.nn.relu(dense(b["ff_in"], x))))
+    hidden = jnp.concatenate([x.mean(1), obs], -1)
+    layers = sorted(p["head"], key=lambda name: int(name.split("_")[-1]))
+    for name in layers[:-1]:
+        hidden = jax.nn.relu(dense(p["head"][name], hidden))
+    return jnp.tanh(dense(p["head"][layers[-1]], hidden))
+
+
+@pytest.mark.parametrize("goal_tokens", ["coordinates", "coordinates+goal"])
+def test_attention_actor_and_its_gradient_match_the_written_out_formula(goal_tokens):
+    """The token-wise 2-D layout of the fusion's layers computes the textbook function, gradients included."""
+    config = dataclasses.replace(SMALL_ATTENTION, goal_tokens=goal_tokens, attn_layers=2)
+    nets, (actor_p, _) = _build(config)
+    obs, goal, _ = _inputs(FETCH, scale=2.0)
+    np.testing.assert_allclose(
+        _jit(nets.actor)(actor_p, obs, goal), _reference_actor(actor_p, config, obs, goal), rtol=1e-5, atol=1e-6
+    )
+    grads = [
+        jax.grad(lambda p, f=f: jnp.sum(jnp.sin(3.0 * f(p))))(actor_p)
+        for f in (lambda p: nets.actor.apply(p, obs, goal), lambda p: _reference_actor(p, config, obs, goal))
+    ]
+    for got, expected in zip(jax.tree.leaves(grads[0]), jax.tree.leaves(grads[1])):
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
