@@ -10,7 +10,8 @@ batches (as in training), with compilation excluded and reported separately:
   step (training does the last two once per cycle of 40 updates, so this is
   an upper bound).
 
-Per-update time is the median over repeats of (scan time / steps); beside it,
+Per-update time is the median over repeats of (scan time / steps), the variants
+of a batch size and measure timed in turn, one scan each per round; beside it,
 the FLOPs of one update by XLA's cost analysis and the time per FLOP against
 the MLP's at the same batch and measure (``per_flop_ratio_to_mlp``). The file
 records the host and the load average before and after. Variants:
@@ -20,6 +21,8 @@ records the host and the load average before and after. Variants:
 * ``attn_matched``: same attention, head width chosen to match the MLPs' parameter count;
 * ``attn_matched_fold``: as ``attn_matched`` with the goal keys/values computed
   directly from the goal coordinates (``fold_goal_projection``);
+* ``attn_matched_affine``: as ``attn_matched`` with the attention's per-sample products
+  as 2-D matmuls with parameter-only matrices (``attention_impl="affine"``);
 * ``attn_matched_goaltok``: as ``attn_matched`` plus a whole-goal token (4 goal tokens);
 * ``attn_matched_bcast``: as ``attn_matched`` with the attention contractions as
   fused elementwise products and sums instead of batched matmuls (``attention_impl``);
@@ -45,7 +48,7 @@ import platform
 import time
 from functools import partial
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import flax
 import jax
@@ -71,11 +74,12 @@ VARIANTS = {
     "attn": lambda sizes: ATTENTION,
     "attn_matched_fold": _matched(fold_goal_projection=True),
     "attn_matched_bcast": _matched(attention_impl="broadcast"),
+    "attn_matched_affine": _matched(attention_impl="affine"),
     "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
     "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
 }
 # --small keeps one variant per code path (the others compile the same code at other sizes).
-SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast")
+SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast", "attn_matched_affine")
 
 
 def variants(sizes: dict, names: tuple[str, ...]) -> dict[str, networks.NetworkConfig]:
@@ -104,12 +108,39 @@ def random_batches(seed: int, steps: int, batch: int, sizes: dict) -> Transition
     )
 
 
-def time_update(
-    agent: ddpg.Agent, init: Callable, batch: int, steps: int, repeats: int, full: bool, sizes: dict
-) -> dict:
-    """Compile time, median ms per update of ``steps`` scanned updates at ``batch``, and XLA's FLOPs of one update.
+@dataclasses.dataclass
+class Timed:
+    """One variant's compiled scan of updates at one batch size, and what it measured so far."""
 
-    ``init`` is the jitted ``agent.init``; each call starts from a fresh state (it is donated).
+    compiled: Callable
+    state: Any
+    batches: Transition
+    compile_s: float
+    flops: float
+    times: list[float] = dataclasses.field(default_factory=list)
+
+    def once(self, steps: int) -> None:
+        """Runs the scan once (its state is donated and carried on) and records ms per update."""
+        t0 = time.perf_counter()
+        self.state, out = self.compiled(self.state, self.batches)
+        jax.block_until_ready((self.state, out))
+        self.times.append((time.perf_counter() - t0) / steps * 1e3)
+        if not np.isfinite(np.asarray(out)).all():
+            raise FloatingPointError(f"non-finite loss in the benchmark at batch {self.batches.obs.shape[1]}")
+
+    def result(self) -> dict:
+        return {
+            "compile_s": self.compile_s,
+            "ms_per_update": float(np.median(self.times)),
+            "ms_repeats": self.times,
+            "mflop_per_update": self.flops / 1e6,
+        }
+
+
+def compile_update(agent: ddpg.Agent, init: Callable, batch: int, steps: int, full: bool, sizes: dict) -> Timed:
+    """``steps`` scanned updates at ``batch`` compiled and run once (the warm-up), with XLA's FLOPs of one update.
+
+    ``init`` is the jitted ``agent.init``; the state it makes is donated from call to call.
     """
 
     def step(state, b):
@@ -131,17 +162,19 @@ def time_update(
     # XLA's cost analysis counts a loop's body once: the FLOPs of one update come from one step, compiled alone.
     one = jax.jit(step).lower(state, jax.tree.map(lambda x: x[0], batches)).compile().cost_analysis()
     flops = float((one[0] if isinstance(one, list) else one)["flops"])
-    state, out = compiled(state, batches)
-    jax.block_until_ready((state, out))
-    times = []
+    timed = Timed(compiled, state, batches, compile_s, flops)
+    timed.once(steps)
+    timed.times.clear()
+    return timed
+
+
+def time_side_by_side(timed: dict[str, Timed], steps: int, repeats: int) -> dict[str, dict]:
+    """Times the variants in turn, one scan each per round, ``repeats`` rounds: a change of the machine's load
+    during the measurement then falls on every variant alike."""
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        state, out = compiled(state, batches)
-        jax.block_until_ready((state, out))
-        times.append((time.perf_counter() - t0) / steps * 1e3)
-    if not np.isfinite(np.asarray(out)).all():
-        raise FloatingPointError(f"non-finite loss in the benchmark at batch {batch}")
-    return {"compile_s": compile_s, "ms_per_update": float(np.median(times)), "ms_repeats": times, "mflop_per_update": flops / 1e6}
+        for t in timed.values():
+            t.once(steps)
+    return {name: t.result() for name, t in timed.items()}
 
 
 def plan(small: bool, batches: tuple[int, ...] | None) -> list[tuple[int, str]]:
@@ -233,15 +266,19 @@ def main(argv: list[str] | None = None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / ("bench_agent_small.json" if small else "bench_agent.json")
     for batch, measure in runs:
-        for name, (agent, init) in agents.items():
-            r = time_update(agent, init, batch, steps, repeats, measure == "full", sizes)
+        timed = {
+            name: compile_update(agent, init, batch, steps, measure == "full", sizes)
+            for name, (agent, init) in agents.items()
+        }
+        for name, r in time_side_by_side(timed, steps, repeats).items():
             result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
-            path.write_text(json.dumps(result, indent=2))  # after every run: a cut-short run keeps its numbers
             print(
                 f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
                 f"(compile {r['compile_s']:.1f} s)",
                 flush=True,
             )
+        del timed
+        path.write_text(json.dumps(result, indent=2))  # after every batch: a cut-short run keeps its numbers
 
     ms = {(r["variant"], r["batch"], r["measure"]): r["ms_per_update"] for r in result["results"]}
     result["ratio_to_mlp"] = {

@@ -39,7 +39,7 @@ from envs.base import Token, check_tokens, require
 
 KINDS = ("mlp", "attention")
 GOAL_TOKENS = ("coordinates", "coordinates+goal")
-ATTENTION_IMPLS = ("einsum", "broadcast")
+ATTENTION_IMPLS = ("einsum", "broadcast", "affine")
 
 _xavier = nn.initializers.xavier_uniform()
 _type_init = nn.initializers.normal(stddev=0.02)
@@ -66,9 +66,12 @@ class NetworkConfig:
         embedding and the key/value projection, the same function class) instead
         of embedding the goal tokens and projecting them; saves a matmul per block.
       attention_impl: how the (tiny: tokens x goal tokens x head width) attention
-        contractions are computed, the same numbers either way: ``"einsum"``
-        (batched matmuls) or ``"broadcast"`` (elementwise products and sums,
-        which the compiler can fuse with the softmax).
+        contractions are computed, the same function each way: ``"einsum"``
+        (batched matmuls), ``"broadcast"`` (elementwise products and sums,
+        which the compiler can fuse with the softmax) or ``"affine"`` (the goal
+        tokens' keys and values are affine in the goal, so the per-sample
+        products become 2-D matmuls with parameter-only matrices:
+        ``affine_attention``; the fastest on a CPU, docs/BENCHMARKS.md).
     """
 
     kind: str = "mlp"
@@ -112,6 +115,47 @@ def tokenwise(layer: nn.Module, x: jax.Array) -> jax.Array:
     """
     y = layer(x.reshape(-1, x.shape[-1]))
     return y.reshape(*x.shape[:-1], y.shape[-1])
+
+
+def goal_basis(goal_size: int) -> jax.Array:
+    """``[goal_size + 1, goal_size]``: the zero goal, then each unit goal (where an affine map is read off)."""
+    return jnp.concatenate([jnp.zeros((1, goal_size)), jnp.eye(goal_size)])
+
+
+def affine_attention(q: jax.Array, kv_basis: jax.Array, goal: jax.Array, heads: int) -> tuple[jax.Array, jax.Array]:
+    """Multi-head attention of the state tokens over goal tokens whose keys and values are affine in the goal.
+
+    Every goal token's keys and values are an affine function of the goal (a linear embedding of the goal,
+    then a linear projection), ``kv[g] = c[g] + sum_j goal[j] A[j, g]``; ``kv_basis`` holds that function at
+    the zero goal (``c``) and at each unit goal (``c + A[j]``). The per-sample products of the attention then
+    become 2-D matmuls with parameter-only matrices: the logits are ``sum_j goal_ext[j] (q @ MK_j)`` and the
+    output ``(weights * goal_ext) @ MV`` (``goal_ext = [1, goal]``), the same function as the ``einsum`` form.
+
+    Args:
+      q: ``[..., S, E]`` queries of the state tokens.
+      kv_basis: ``[goal_size + 1, G, 2E]`` keys and values of the goal tokens of ``goal_basis``.
+      goal: ``[..., goal_size]`` the normalised goal.
+      heads: attention heads (dividing ``E``).
+
+    Returns:
+      ``(weights [..., heads, S, G], attended [..., S, E])``.
+    """
+    e = q.shape[-1]
+    d = e // heads
+    n_basis, n_goal = kv_basis.shape[:2]
+    coef = jnp.concatenate([kv_basis[:1], kv_basis[1:] - kv_basis[:1]])  # [J + 1, G, 2E]: c, then A[j]
+    goal_ext = jnp.concatenate([jnp.ones((*goal.shape[:-1], 1), goal.dtype), goal], -1)  # [..., J + 1]
+    eye = jnp.eye(heads, dtype=q.dtype)
+    keys = coef[..., :e].reshape(n_basis, n_goal, heads, d)
+    values = coef[..., e:].reshape(n_basis, n_goal, heads, d)
+    mk = jnp.einsum("jghd,hk->hdjgk", keys, eye).reshape(e, n_basis * n_goal * heads)
+    mv = jnp.einsum("jghd,hk->jghkd", values, eye).reshape(n_basis * n_goal * heads, e)
+    parts = (q.reshape(-1, e) @ mk).reshape(*q.shape[:-1], n_basis, n_goal, heads)
+    logits = jnp.sum(parts * goal_ext[..., None, :, None, None], -3)  # [..., S, G, H]
+    weights = jax.nn.softmax(logits * d**-0.5, axis=-2)
+    spread = weights[..., None, :, :] * goal_ext[..., None, :, None, None]  # [..., S, J + 1, G, H]
+    attended = (spread.reshape(-1, n_basis * n_goal * heads) @ mv).reshape(q.shape)
+    return jnp.moveaxis(weights, -1, -3), attended
 
 
 class MLP(nn.Module):
@@ -197,24 +241,31 @@ class CrossAttentionBlock(nn.Module):
         """
         cfg = self.config
         e, h = cfg.embed_dim, cfg.heads
+        affine = cfg.attention_impl == "affine"
         if cfg.fold_goal_projection:
-            kv = GoalTokens(self.goal_size, 2 * e, cfg.goal_tokens == "coordinates+goal", name="goal_kv")(goal)
+            whole = cfg.goal_tokens == "coordinates+goal"
+            source = goal_basis(self.goal_size) if affine else goal
+            kv = GoalTokens(self.goal_size, 2 * e, whole, name="goal_kv")(source)
         else:
             kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), goal_tokens)
-        k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
-        v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
-        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), x).reshape(*x.shape[:-1], h, e // h)
-        if cfg.attention_impl == "einsum":
-            logits = jnp.einsum("...shd,...ghd->...hsg", q, k)
-        else:  # [..., S, 1, H, d] * [..., 1, G, H, d] summed over d -> [..., H, S, G]
-            logits = jnp.moveaxis(jnp.sum(q[..., :, None, :, :] * k[..., None, :, :, :], -1), -1, -3)
-        weights = jax.nn.softmax(logits * (e // h) ** -0.5, axis=-1)
+        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), x)
+        if affine:
+            weights, attended = affine_attention(q, kv, goal, h)
+        else:
+            k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
+            v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
+            q = q.reshape(*x.shape[:-1], h, e // h)
+            if cfg.attention_impl == "einsum":
+                logits = jnp.einsum("...shd,...ghd->...hsg", q, k)
+            else:  # [..., S, 1, H, d] * [..., 1, G, H, d] summed over d -> [..., H, S, G]
+                logits = jnp.moveaxis(jnp.sum(q[..., :, None, :, :] * k[..., None, :, :, :], -1), -1, -3)
+            weights = jax.nn.softmax(logits * (e // h) ** -0.5, axis=-1)
+            if cfg.attention_impl == "einsum":
+                attended = jnp.einsum("...hsg,...ghd->...shd", weights, v)
+            else:  # [..., S, G, H, 1] * [..., 1, G, H, d] summed over G -> [..., S, H, d]
+                w = jnp.moveaxis(weights, -3, -1)
+                attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
         self.sow("intermediates", "attention_weights", weights)
-        if cfg.attention_impl == "einsum":
-            attended = jnp.einsum("...hsg,...ghd->...shd", weights, v)
-        else:  # [..., S, G, H, 1] * [..., 1, G, H, d] summed over G -> [..., S, H, d]
-            w = jnp.moveaxis(weights, -3, -1)
-            attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
         attended = attended.reshape(x.shape)
         x = tokenwise(nn.LayerNorm(name="ln_attn"), x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended))
         ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), x)
@@ -237,7 +288,8 @@ class CrossAttentionFusion(nn.Module):
         goal_tokens = None
         if not cfg.fold_goal_projection:
             whole = cfg.goal_tokens == "coordinates+goal"
-            goal_tokens = GoalTokens(self.goal_size, cfg.embed_dim, whole, name="goal_tokens")(goal)
+            source = goal_basis(self.goal_size) if cfg.attention_impl == "affine" else goal
+            goal_tokens = GoalTokens(self.goal_size, cfg.embed_dim, whole, name="goal_tokens")(source)
         for i in range(cfg.attn_layers):
             x = CrossAttentionBlock(cfg, self.goal_size, name=f"block_{i}")(x, goal, goal_tokens)
         return jnp.mean(x, axis=-2)

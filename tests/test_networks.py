@@ -205,9 +205,20 @@ def test_attention_weights_are_distributions_that_follow_the_goal(config):
         assert float(jnp.max(jnp.abs(w_other - w))) > 1e-2
 
 
-def test_broadcast_attention_computes_the_same_function():
-    nets, (actor_p, critic_p) = _build(SMALL_ATTENTION)
-    other = N.make_networks(dataclasses.replace(SMALL_ATTENTION, attention_impl="broadcast"), **FETCH)
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"attention_impl": "broadcast"},
+        {"attention_impl": "affine"},
+        {"attention_impl": "affine", "goal_tokens": "coordinates+goal", "attn_layers": 2},
+        {"attention_impl": "affine", "fold_goal_projection": True},
+    ],
+    ids=["broadcast", "affine", "affine-goal-token", "affine-folded"],
+)
+def test_attention_implementations_compute_the_same_function(changes):
+    same = {k: v for k, v in changes.items() if k != "attention_impl"}
+    nets, (actor_p, critic_p) = _build(dataclasses.replace(SMALL_ATTENTION, **same))
+    other = N.make_networks(dataclasses.replace(SMALL_ATTENTION, **changes), **FETCH)
     obs, goal, action = _inputs(FETCH, scale=2.0)
     expected = _weights(nets.actor, actor_p, obs, goal)
     np.testing.assert_allclose(_weights(other.actor, actor_p, obs, goal), expected, atol=1e-6)
