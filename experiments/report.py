@@ -96,6 +96,7 @@ class Run:
       seed_configs: for the runs of a grid with ``seed_runs``, pooled here: each seed's ``config.json`` by seed;
         None for one run of vmapped seeds.
       seed_summaries: likewise each seed's ``summary.json`` by seed (None for one run of vmapped seeds).
+      seed_transfers: likewise each seed's ``transfer.json`` (or None) by seed (None for one run of vmapped seeds).
     """
 
     task: str
@@ -107,6 +108,7 @@ class Run:
     transfer: dict[str, Any] | None = None
     seed_configs: dict[int, dict[str, Any]] | None = None
     seed_summaries: dict[int, dict[str, Any]] | None = None
+    seed_transfers: dict[int, dict[str, Any] | None] | None = None
 
     def curve(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(epochs [E], env steps per seed [E], values [E, seeds])`` of ``key``."""
@@ -157,16 +159,26 @@ def pool_seeds(task: str, name: str, folders: dict[int, Path]) -> Run:
     summary["sps_median"] = float(np.median([r["time/sps"] for r in rows]))
     summary["wall_time_s"] = float(np.median([s["wall_time_s"] for s in summaries]))
     joined = None
-    if all(t is not None for t in transfers) and len({(t["epoch"], t["episodes"]) for t in transfers}) == 1:
+    same = {(t["epoch"], t["episodes"], json.dumps(t.get("goal_box"))) for t in transfers if t is not None}
+    if all(t is not None for t in transfers) and len(same) == 1:
         joined = {**transfers[0], "runs": [f"seed {s}" for s in sorted(folders)]}
-        for backend in evaluate.BACKENDS:
-            if all(backend in t for t in transfers):
-                success = [x for t in transfers for x in t[backend]["success"]]
-                joined[backend] = {**transfers[0][backend], "success": success, "mean": float(np.mean(success))}
-            else:
-                joined.pop(backend, None)
+
+        def join(sections: list[dict[str, Any]], into: dict[str, Any]) -> None:
+            for backend in evaluate.BACKENDS:
+                if all(backend in t for t in sections):
+                    success = [x for t in sections for x in t[backend]["success"]]
+                    into[backend] = {**sections[0][backend], "success": success, "mean": float(np.mean(success))}
+                else:
+                    into.pop(backend, None)
+
+        join(transfers, joined)
+        if "regions" in joined:
+            joined["regions"] = {}
+            for region in evaluate.REGIONS:
+                if all(region in t.get("regions", {}) for t in transfers):
+                    join([t["regions"][region] for t in transfers], joined["regions"].setdefault(region, {}))
     return Run(task, name, rows, summary, configs[min(configs)], attention, joined, configs,
-               dict(zip(sorted(folders), summaries)))  # fmt: skip
+               dict(zip(sorted(folders), summaries)), dict(zip(sorted(folders), transfers)))  # fmt: skip
 
 
 def load_runs(results_dir: Path) -> dict[tuple[str, str], Run]:
@@ -614,31 +626,182 @@ def baselines_section(ctx: Context) -> str:
     return "\n\n".join([head, f"![baselines vs published]({path.name})", *[f"- {f}" for f in facts]])
 
 
+GENERALIZATION_HEADER = [
+    "run", "seeds", "training goal box", "final success, training region IQM [95% CI]",
+    "final success, held-out goals IQM [95% CI]", "change per seed (held-out - training) IQM [95% CI]",
+    f"P(drop smaller than the {REFERENCE} control's) [95% CI]",
+]  # fmt: skip
+
+
+def generalization_runs(ctx: Context, task: str) -> list[Run]:
+    """The runs on ``task`` that evaluate on held-out goals (``env.goal_box``), in the grid's order of controls."""
+    order = [c.name for c in ctx.grid.controls]
+    gens = [r for (t, _), r in ctx.runs.items() if t == task and ctx.kind(r) == "generalization"]
+    return sorted(gens, key=lambda r: (order.index(r.name) if r.name in order else len(order), r.name))
+
+
+def heldout_change(r: Run) -> np.ndarray:
+    """``[seeds]`` final held-out success minus final training-region success (negative: a drop)."""
+    return r.final(HELDOUT) - r.final(SUCCESS)
+
+
+def smaller_drop(ctx: Context, a: Run, b: Run) -> Estimate:
+    """P(a run of ``a`` drops less from the training region to the held-out goals than one of ``b``): the
+    probability of improvement of the change per seed (held-out - training), computed once."""
+    memo_key = ("drop", a.task, a.name, b.task, b.name)
+    if memo_key not in ctx.memo:
+        ctx.memo[memo_key] = improvement(heldout_change(a)[:, None], heldout_change(b)[:, None], ctx.reps, ctx.seed)
+    return ctx.memo[memo_key]
+
+
+def plot_generalization(ctx: Context, task: str, gens: Sequence[Run]) -> Path:
+    """Eval success on the training region (solid) and on held-out goals (dashed) vs env steps per seed of the
+    generalization runs on ``task``: seed mean with a 95% bootstrap band of the mean."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for i, r in enumerate(gens):
+        for key, style, what in ((SUCCESS, "-", "training region"), (HELDOUT, "--", "held-out goals")):
+            _, steps, values = r.curve(key)
+            point, band = bootstrap(values.T[:, None, :], _curve_mean, ctx.reps, ctx.seed)
+            ax.plot(steps, point, color=f"C{i}", linestyle=style,
+                    label=f"{r.name}, {what} (mean of {values.shape[1]} seeds)")  # fmt: skip
+            ax.fill_between(steps, band[0], band[1], color=f"C{i}", alpha=0.15, linewidth=0)
+    ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
+    ax.set(xlabel="env steps per seed", ylabel="eval success rate", ylim=(-0.02, 1.02),
+           title=f"{task}: training region and held-out goals")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path = ctx.folder / f"{ctx.prefix}generalization_{task}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def played_regions(r: Run) -> dict[int, tuple[dict[str, Any], dict[str, dict[str, float]]]]:
+    """The seeds of ``r`` whose final policy was played in both goal regions on both backends: seed ->
+    ``(its transfer.json, {region: {backend: success}})``; each seed run's own file (a grid with ``seed_runs``), or
+    the one file of vmapped seeds."""
+    if r.seed_transfers is not None:
+        items = [(seed, t, 0) for seed, t in sorted(r.seed_transfers.items()) if t is not None]
+    else:
+        items = [(i, r.transfer, i) for i in range(r.summary["seeds"])] if r.transfer is not None else []
+    played = {}
+    for seed, t, i in items:
+        regions = t.get("regions", {})
+        if all(region in regions and all(b in regions[region] for b in evaluate.BACKENDS)
+               for region in evaluate.REGIONS):  # fmt: skip
+            played[seed] = (t, {region: {b: float(regions[region][b]["success"][i]) for b in evaluate.BACKENDS}
+                                for region in evaluate.REGIONS})  # fmt: skip
+    return played
+
+
+def generalization_played(ctx: Context, gens: Sequence[Run]) -> tuple[list[list[str]], list[str]]:
+    """Rows of the generalization runs' final policies played on MJX and on the original, per goal region (IQM
+    over the seeds played), and the names of the runs with no seed played in both regions yet."""
+    rows, missing = [], []
+    for r in gens:
+        played = played_regions(r)
+        if not played:
+            missing.append(r.name)
+            continue
+        files = [t for t, _ in played.values()]
+        epochs, episodes = (", ".join(sorted({str(t[k]) for t in files})) for k in ("epoch", "episodes"))
+        for region in evaluate.REGIONS:
+            mjx, original = (np.array([values[region][b] for _, values in played.values()]) for b in evaluate.BACKENDS)
+            rows.append([
+                r.name, "training region" if region == "train" else "held-out goals",
+                f"{len(played)} of {r.summary['seeds']}", epochs, episodes, str(iqm(mjx, ctx.reps, ctx.seed)),
+                str(iqm(original, ctx.reps, ctx.seed)), str(iqm(original - mjx, ctx.reps, ctx.seed)),
+                files[0]["regions"][region]["mjx"]["physics"],
+            ])  # fmt: skip
+    return rows, missing
+
+
+def generalization_seeds(ctx: Context, gens: Sequence[Run]) -> list[list[str]]:
+    """One row per seed run of the generalization runs (a grid with ``seed_runs``): final success on both
+    regions, the change, and how it played in both regions on both envs."""
+    rows = []
+    for r in gens:
+        if r.seed_summaries is None:
+            continue
+        played = played_regions(r)
+        for seed in sorted(r.seed_summaries):
+            mine = [row for row in r.rows if row["seed"] == seed]
+            train_, held = (run_report.by_epoch(mine, key)[1][-1, 0] for key in (SUCCESS, HELDOUT))
+            cells = [
+                " / ".join(f"{played[seed][1][region][b]:.2f}" for b in evaluate.BACKENDS) if seed in played
+                else "not played" for region in evaluate.REGIONS
+            ]  # fmt: skip
+            rows.append([r.name, str(seed), f"{train_:.2f}", f"{held:.2f}", f"{held - train_:+.2f}", *cells])
+    return rows
+
+
 def generalization_section(ctx: Context) -> str:
-    """Success on the training region and on held-out goals of the generalization runs, per task."""
-    parts = ["## Generalization to held-out goals"]
-    tasks = sorted({r.task for r in ctx.runs.values() if ctx.kind(r) == "generalization"})
+    """Per task, the generalization runs (``env.goal_box``): final success on the training region and on the
+    held-out goals, the change per seed and P(a smaller drop than the E0 control's), their curves, how their
+    policies play in both regions on MJX and on the original, and (``seed_runs``) each seed run."""
+    head = f"{ctx.heading}# Generalization to held-out goals"
+    tasks = [t for t in ctx.grid.task_names if generalization_runs(ctx, t)]
+    if not tasks:
+        return head + "\n\nNo generalization run has results yet."
+    parts = [head + "\n\n"
+             "Runs trained on goals from `env.goal_box` only, every evaluation scoring goals from the box (the training "
+             "region, `eval/success`) and from the rest of the goal range (held-out goals, `eval/heldout_success`). "
+             "Final success is the last epoch's; the change per seed is its held-out minus its training-region "
+             "success (negative: a drop), and P(drop smaller) the probability that a seed of the run changes by "
+             f"more (drops less) than a seed of the control of {REFERENCE}."]  # fmt: skip
     for task in tasks:
-        gens = [r for (t, _), r in sorted(ctx.runs.items()) if t == task and ctx.kind(r) == "generalization"]
+        gens = generalization_runs(ctx, task)
+        reference = next((r for r in gens if ctx.preset(r.name) == REFERENCE), None)
         rows = []
         for r in gens:
-            drop = iqm(r.final(SUCCESS) - r.final(HELDOUT), ctx.reps, ctx.seed)
-            box = json.dumps(r.config["env_overrides"].get("goal_box"))
-            rows.append(
-                [r.name, box, str(ctx.final_iqm(r)), str(ctx.final_iqm(r, HELDOUT)), str(drop), r.summary["seeds"]]
-            )
-        header = [
-            "run", "training goal box", "success, training region IQM [95% CI]", "success, held-out goals",
-            "drop (training - held-out) per seed", "seeds",
-        ]  # fmt: skip
-        text = [f"### {task}", markdown_table(header, rows)]
-        reference = next((r for r in gens if ctx.preset(r.name) == REFERENCE), None)
+            if r is reference or reference is None:
+                p = "-"
+            elif min(r.summary["seeds"], reference.summary["seeds"]) < 2:
+                p = "needs 2 seeds a side"
+            else:
+                p = str(smaller_drop(ctx, r, reference))
+            rows.append([
+                r.name, str(r.summary["seeds"]), json.dumps(r.config["env_overrides"].get("goal_box")),
+                str(ctx.final_iqm(r)), str(ctx.final_iqm(r, HELDOUT)),
+                str(iqm(heldout_change(r), ctx.reps, ctx.seed)), p,
+            ])  # fmt: skip
+        figure = plot_generalization(ctx, task, gens)
+        text = [f"{ctx.heading}## {task}", markdown_table(GENERALIZATION_HEADER, rows),
+                f"![{task} training region and held-out goals]({figure.name})"]  # fmt: skip
         for r in gens:
-            if reference is not None and r is not reference:
-                text.append(f"- {compare(ctx, r, reference, HELDOUT, 'held-out success')}.")
-                text.append(f"- {compare(ctx, r, reference)} (training region).")
+            if reference is None or r is reference:
+                continue
+            text.append(f"- {compare(ctx, r, reference, HELDOUT, 'held-out success')}.")
+            text.append(f"- {compare(ctx, r, reference)} (training region).")
+            if min(r.summary["seeds"], reference.summary["seeds"]) >= 2:
+                p = smaller_drop(ctx, r, reference)
+                text.append(f"- {r.name} vs {reference.name}: change per seed (held-out - training) IQM "
+                            f"{iqm(heldout_change(r), ctx.reps, ctx.seed)} vs "
+                            f"{iqm(heldout_change(reference), ctx.reps, ctx.seed)}; P({r.name} drops less than "
+                            f"{reference.name}) = {p}, {side_of_half(p)}.")  # fmt: skip
+        if reference is None:
+            text.append(f"- No control of {REFERENCE} on {task} has results: nothing to compare the others with.")
+        played, missing = generalization_played(ctx, gens)
+        if played:
+            text.append(
+                f"Played on the original (`Fetch*-{evaluate.ORIGINAL_VERSION}`, goals restricted to each region by "
+                "rejection over its reset seeds) and on MJX, the same number of episodes per seed and region "
+                "(`python -m phes_jax.evaluate`):\n\n" + markdown_table([
+                    "run", "goals", "seeds played", "epoch", "episodes per seed", "MJX success IQM [95% CI]",
+                    "original success IQM [95% CI]", "change per seed (original - MJX) IQM", "MJX physics",
+                ], played)
+            )  # fmt: skip
+        if missing:
+            text.append(f"- Not played on the original in both goal regions yet: {', '.join(missing)}.")
+        seeds = generalization_seeds(ctx, gens)
+        if seeds:
+            text.append("Each seed run:\n\n" + markdown_table([
+                "run", "seed", "final success, training region", "final success, held-out", "change",
+                "played, training region: project / original", "played, held-out: project / original",
+            ], seeds))  # fmt: skip
         parts.append("\n\n".join(text))
-    return "\n\n".join(parts) if tasks else parts[0] + "\n\nNo generalization run has results yet."
+    return "\n\n".join(parts)
 
 
 def transfer_section(ctx: Context) -> str:
@@ -733,8 +896,8 @@ CPU_CONCLUSION_START = CONCLUSION_START.replace("conclusion:", "conclusion of th
 
 def cpu_part(ctx: Context, previous: str | None) -> str:
     """The report of the CPU grid (``experiments/ablation_cpu.json``): its own settings, experiments, curves,
-    probability of improvement, controls, transfer, attention weights, missing runs and conclusion, under one ``##``
-    section."""
+    probability of improvement, controls, generalization controls, transfer, attention weights, missing runs and
+    conclusion, under one ``##`` section."""
     figure = plot_improvement(ctx)
     return "\n\n".join([
         f"## {CPU_SECTION}\n\nIts own configuration, not pooled with the GPU grid above: {ctx.grid.description}",
@@ -743,6 +906,7 @@ def cpu_part(ctx: Context, previous: str | None) -> str:
         f"{ctx.heading}# Probability of improvement over E0\n\n"
         + (f"![probability of improvement, CPU schedule]({figure.name})" if figure else "No pair with E0 has results yet."),
         controls_section(ctx),
+        generalization_section(ctx),
         transfer_section(ctx),
         attention_section(ctx),
         missing_section(ctx),

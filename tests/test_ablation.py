@@ -410,6 +410,13 @@ TRANSFERS = {
 }
 
 
+# gen-E0's final policies in both goal regions, per seed: (MJX, original)
+GEN_TRANSFER = {
+    "train": ([0.9, 1.0, 0.8, 1.0, 0.9], [0.9, 1.0, 0.9, 1.0, 0.8]),
+    "heldout": ([0.4, 0.2, 0.3, 0.5, 0.4], [0.1, 0.2, 0.3, 0.2, 0.1]),  # IQM of the middle three: 0.367 and 0.167
+}
+
+
 def fabricate(results_dir, grid, task, name, finals, *, config_change=None, heldout=None):
     """A results folder with ``finals [epochs][seeds]`` eval success and known timings."""
     job = next(j for j in ablation.jobs(grid) if (j.task, j.name) == (task, name))
@@ -485,6 +492,13 @@ def fabricated(tmp_path_factory):
     held = ramp([0.2, 0.4, 0.4, 0.6, 0.2], [0.1, 0.2, 0.3])  # drop per seed (0.6, 0.6, 0.4, 0.4, 0.6): IQM 0.533
     fabricate(results, grid, "FetchPush", "gen-E0", train_region, heldout=held)
     fabricate(results, grid, "FetchPush", "gen-E2", train_region, heldout=ramp([1.0] * 5, [0.5, 0.6, 0.7]))
+    (results / "FetchPush" / "gen-E0" / ablation.TRANSFER_FILE).write_text(json.dumps({
+        "env": "FetchPush", "epoch": 4, "episodes": 100, "seed": 0, "runs": [f"seed {i}" for i in range(5)],
+        "goal_box": [-0.15, 0.15, -0.15, 0.0], "regions": {
+            region: {"mjx": {"success": mjx, "physics": "mjx-warp"}, "gymnasium": {"success": original}}
+            for region, (mjx, original) in GEN_TRANSFER.items()
+        },
+    }))  # fmt: skip
     for name, (mjx, original) in TRANSFERS.items():
         (results / "FetchPush" / name / ablation.TRANSFER_FILE).write_text(json.dumps({
             "env": "FetchPush", "epoch": 4, "episodes": 100, "seed": 0, "runs": [f"seed {i}" for i in range(5)],
@@ -533,12 +547,25 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
            "against the published 0.98: ahead." in text  # fmt: skip
     assert "FetchPickAndPlace (16 workers here, 16 published): at epoch 35 our median success is " \
            "0.600 [0.500, 0.800] against the published 0.90: behind." in text  # fmt: skip
-    gen = table_row(text, "## Generalization", "gen-E0")
-    low, high, margin = exact_bootstrap_interval([0.6, 0.6, 0.4, 0.4, 0.6], middle_three_mean)
+    generalization = text.split("## Generalization", 1)[1].split("\n## ", 1)[0]
+    gen = table_row(generalization, "### FetchPush", "gen-E0")
+    low, high, margin = exact_bootstrap_interval([-0.6, -0.6, -0.4, -0.4, -0.6], middle_three_mean)
     assert margin > 0.015
-    assert gen[1] == "[-0.15, 0.15, -0.15, 0.0]" and gen[4] == f"0.533 [{low:.3f}, {high:.3f}]"
-    assert "gen-E2 vs gen-E0: held-out success IQM 1.000 [1.000, 1.000] vs 0.333 [" in text
-    assert "P(gen-E2 > gen-E0) = 1.000 [1.000, 1.000], above 0.5" in text
+    assert gen[1:3] == ["5", "[-0.15, 0.15, -0.15, 0.0]"] and gen[5] == f"-0.533 [{low:.3f}, {high:.3f}]"
+    assert gen[6] == "- |"  # the reference itself
+    # gen-E2 changes by (+0.2, 0, +0.2, 0, +0.2): IQM 0.133, every seed above every gen-E0 seed
+    assert table_row(generalization, "### FetchPush", "gen-E2")[5:] == ["0.133 [0.000, 0.200]", "1.000 [1.000, 1.000] |"]
+    assert "gen-E2 vs gen-E0: held-out success IQM 1.000 [1.000, 1.000] vs 0.333 [" in generalization
+    assert "P(gen-E2 > gen-E0) = 1.000 [1.000, 1.000], above 0.5" in generalization
+    assert "P(gen-E2 drops less than gen-E0) = 1.000 [1.000, 1.000], above 0.5" in generalization
+    assert "![FetchPush training region and held-out goals](generalization_FetchPush.png)" in generalization
+    # gen-E0 played in both regions (the vmapped seeds' one transfer.json); gen-E2 not yet
+    played = {r[1]: r for r in (line.split(" | ") for line in generalization.splitlines()) if r[0] == "| gen-E0"
+              and len(r) > 8}  # fmt: skip
+    assert played["training region"][2:5] == ["5 of 5", "4", "100"]
+    assert played["held-out goals"][5].startswith("0.367 [") and played["held-out goals"][6].startswith("0.167 [")
+    assert "Not played on the original in both goal regions yet: gen-E2." in generalization
+    assert "Each seed run" not in generalization  # no seed runs in this grid
     assert (
         "E1-alpha0 vs E1: final success IQM 0.533 [0.400, 0.867] vs 0.533 [0.400, 0.867]: the intervals overlap" in text
     )
@@ -555,7 +582,8 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
     # the hand-written conclusion survives the rebuild; figures are the report's own, the stale one is gone
     assert "The human wrote this." in text and "old text" not in text
     figures = sorted(p.name for p in results.glob("*.png"))
-    assert figures == ["baselines_vs_published.png", "curves_FetchPush.png", "probability_of_improvement.png"]
+    assert figures == ["baselines_vs_published.png", "curves_FetchPush.png", "generalization_FetchPush.png",
+                       "probability_of_improvement.png"]
     for name in figures:
         assert f"]({name})" in text
 
@@ -622,7 +650,7 @@ def test_tiny_pointreach_grid_end_to_end(tmp_path):
     text = ablation_report.build(results, ablation.load_grid(grid_file), reps=200).read_text()
     assert "![PointReach E2 attention](attention_PointReach_E2.png)" in text
     assert (results / "attention_PointReach_E2.png").stat().st_size > 0
-    assert "| gen-E0 | [-1.0, 0.0, -1.0, 1.0] |" in text
+    assert "| gen-E0 | 2 | [-1.0, 0.0, -1.0, 1.0] |" in text
     assert "Every pair of the grid has results." in text
 
 
@@ -735,3 +763,52 @@ def test_the_cpu_grids_seed_runs_are_pooled_into_their_own_section(tmp_path):
     assert "| FetchPush | E1-alpha0/seed0 | not run |" in missing and "| FetchPush | E3-alpha0/seed0 |" not in missing
     assert cpu_text.count("### Conclusion") == 1 and "Kept." in cpu_text
     assert "Kept." not in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]  # the GPU grid's conclusion is apart
+
+
+def test_the_cpu_grids_generalization_part_from_seed_runs(tmp_path):
+    cpu_grid = ablation.load_grid(ablation.CPU_GRID)
+    cpu_results = tmp_path / "cpu"
+    # (training region, held-out) final success per seed run
+    finals = {("gen-E0", 0): (0.9, 0.5), ("gen-E0", 1): (1.0, 0.4), ("gen-E0", 2): (0.8, 0.5),
+              ("gen-E1", 0): (1.0, 0.9), ("gen-E1", 1): (0.9, 0.9)}  # fmt: skip
+    played = {("gen-E0", 0): ((0.9, 0.8), (0.5, 0.3)), ("gen-E0", 1): ((1.0, 1.0), (0.3, 0.2))}
+    for (name, seed), (inside, held) in finals.items():
+        job = next(j for j in ablation.jobs(cpu_grid) if (j.name, j.seed) == (name, seed))
+        folder = job.folder(cpu_results)
+        folder.mkdir(parents=True)
+        rows = [{"epoch": e, "seed": 0, report.SUCCESS: inside * e / 2, report.HELDOUT_SUCCESS: held * e / 2,
+                 runlog.STEP_KEY: 8000 * e, "time/sps": 1000.0, "time/wall_s": 10.0 * e} for e in (1, 2)]  # fmt: skip
+        (folder / runlog.JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+        (folder / run.CONFIG_FILE).write_text(json.dumps(cfg.to_dict(ablation.resolve(job))))
+        report.write_summary(folder / run.SUMMARY_FILE, report.summarize(rows, {"params": {"total": 1}, "compile_s": 1.0}))
+        if (name, seed) in played:
+            regions = {region: {"mjx": {"success": [mjx], "physics": "mujoco-c"}, "gymnasium": {"success": [original]}}
+                       for region, (mjx, original) in zip(("train", "heldout"), played[name, seed])}  # fmt: skip
+            (folder / ablation.TRANSFER_FILE).write_text(json.dumps({
+                "env": "FetchPush", "epoch": 2, "episodes": 100, "seed": 0, "runs": ["seed 0"],
+                "goal_box": [-0.15, 0.15, -0.15, 0.0], "regions": regions,
+            }))  # fmt: skip
+    gpu_results = tmp_path / "gpu"
+    text = ablation_report.build(gpu_results, ablation.load_grid(), reps=200, cpu=(cpu_results, cpu_grid)).read_text()
+    assert "No generalization run has results yet." in text.split(f"## {ablation_report.CPU_SECTION}", 1)[0]
+    part = text.split(f"## {ablation_report.CPU_SECTION}", 1)[1].split("### Generalization to held-out goals", 1)[1]
+    part = part.split("\n### ", 1)[0]
+    e0, e1 = (table_row(part, "#### FetchPush", name) for name in ("gen-E0", "gen-E1"))
+    # gen-E0 changes by (-0.4, -0.6, -0.3): the IQM of three is their mean; gen-E1 by (-0.1, 0.0)
+    assert e0[1:7] == ["3", "[-0.15, 0.15, -0.15, 0.0]", e0[3], "0.467 [0.400, 0.500]", e0[5], "- |"]
+    assert e0[3].startswith("0.900 [") and e0[5].startswith("-0.433 [")
+    assert e1[5].startswith("-0.050 [") and e1[6] == "1.000 [1.000, 1.000] |"  # every gen-E1 seed drops less
+    assert "P(gen-E1 drops less than gen-E0) = 1.000 [1.000, 1.000], above 0.5." in part
+    assert "gen-E1 vs gen-E0: held-out success IQM 0.900 [0.900, 0.900] vs 0.467 [" in part
+    assert (gpu_results / "cpu_generalization_FetchPush.png").stat().st_size > 0
+    assert "](cpu_generalization_FetchPush.png)" in part
+    # played in both regions: the two seeds of gen-E0 that have a transfer.json; gen-E1 none yet
+    rows = {tuple(r[:2]): r for r in (line.split(" | ") for line in part.splitlines()) if len(r) == 9}
+    assert rows["| gen-E0", "training region"][2:5] == ["2 of 3", "2", "100"]
+    assert [rows["| gen-E0", "held-out goals"][i] for i in (5, 6)] == ["0.400 [0.300, 0.500]", "0.250 [0.200, 0.300]"]
+    assert "Not played on the original in both goal regions yet: gen-E1." in part
+    seeds = {tuple(r[:2]): r[2:] for r in (line.strip("| ").split(" | ") for line in part.split("Each seed run", 1)[1]
+             .splitlines()) if r[0].startswith("gen-")}  # fmt: skip
+    assert seeds["gen-E0", "0"] == ["0.90", "0.50", "-0.40", "0.90 / 0.80", "0.50 / 0.30"]
+    assert seeds["gen-E0", "2"] == ["0.80", "0.50", "-0.30", "not played", "not played"]
+    assert seeds["gen-E1", "1"][:3] == ["0.90", "0.90", "+0.00"]
