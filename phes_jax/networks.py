@@ -14,10 +14,13 @@ Both families take normalised inputs (see ``phes_jax.normalizer``):
   coordinate plus a type embedding, optionally plus one token of the whole goal
   (``"coordinates+goal"``). ``attn_layers`` blocks of multi-head
   cross-attention (queries: state tokens; keys = values: goal tokens), each
-  followed by residual + layer norm, a ReLU feed-forward, residual + layer norm,
-  update the state tokens; they are mean-pooled, concatenated with the
-  normalised observation and fed to the ``layers`` x ``hidden`` MLP head. The
-  critic concatenates the action after the fusion, at the head's input.
+  followed by residual + layer norm, a ReLU feed-forward, residual + layer norm
+  (``norm="post"``, the first design; ``"pre"`` and ``"none"`` move or drop the
+  norms), update the state tokens; they are pooled (``pooling``: their mean,
+  all of them concatenated, or a learned query's attention over them),
+  concatenated with the normalised observation and fed to the ``layers`` x
+  ``hidden`` MLP head. The critic concatenates the action after the fusion, at
+  the head's input.
 
 Because there are several keys, the softmax weights depend on state and goal
 and the attended vector is not a linear map of the goal (the degenerate
@@ -39,6 +42,8 @@ from envs.base import Token, check_tokens, require
 
 KINDS = ("mlp", "attention")
 GOAL_TOKENS = ("coordinates", "coordinates+goal")
+NORMS = ("post", "pre", "none")
+POOLINGS = ("mean", "flatten", "query")
 ATTENTION_IMPLS = ("einsum", "broadcast", "affine")
 
 _xavier = nn.initializers.xavier_uniform()
@@ -72,6 +77,13 @@ class NetworkConfig:
         tokens' keys and values are affine in the goal, so the per-sample
         products become 2-D matmuls with parameter-only matrices:
         ``affine_attention``; the fastest on a CPU, docs/BENCHMARKS.md).
+      norm: where each block's layer norms sit: ``"post"`` (after each residual
+        sum, the first design), ``"pre"`` (on the input of the attention's
+        queries and of the feed-forward, residuals unnormalised, one layer norm
+        after the last block) or ``"none"``.
+      pooling: how the state tokens become the head's input: ``"mean"`` (their
+        mean), ``"flatten"`` (all of them concatenated) or ``"query"`` (one
+        learned query's multi-head attention over them).
     """
 
     kind: str = "mlp"
@@ -84,6 +96,8 @@ class NetworkConfig:
     goal_tokens: str = "coordinates"
     fold_goal_projection: bool = False
     attention_impl: str = "einsum"
+    norm: str = "post"
+    pooling: str = "mean"
 
     def validate(self) -> None:
         """Raises ``envs.base.ConfigError`` (a ``ValueError``) naming the bad field."""
@@ -100,6 +114,8 @@ class NetworkConfig:
         require(
             self.goal_tokens in GOAL_TOKENS, "goal_tokens", f"must be one of {GOAL_TOKENS}, got {self.goal_tokens!r}"
         )
+        require(self.norm in NORMS, "norm", f"must be one of {NORMS}, got {self.norm!r}")
+        require(self.pooling in POOLINGS, "pooling", f"must be one of {POOLINGS}, got {self.pooling!r}")
         require(
             self.attention_impl in ATTENTION_IMPLS,
             "attention_impl",
@@ -221,7 +237,8 @@ class GoalTokens(nn.Module):
 
 
 class CrossAttentionBlock(nn.Module):
-    """Multi-head cross-attention (Q: state tokens, K = V: goal tokens), residual + LN, FF, residual + LN.
+    """Multi-head cross-attention (Q: state tokens, K = V: goal tokens) and a feed-forward, each with a residual;
+    layer norms after each residual (``norm="post"``), on the inputs of both (``"pre"``) or none.
 
     Sows the attention weights ``[..., heads, n_state_tokens, n_goal_tokens]``
     (they sum to 1 over the goal tokens) into ``intermediates/attention_weights``.
@@ -248,7 +265,8 @@ class CrossAttentionBlock(nn.Module):
             kv = GoalTokens(self.goal_size, 2 * e, whole, name="goal_kv")(source)
         else:
             kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), goal_tokens)
-        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), x)
+        pre = cfg.norm == "pre"
+        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), tokenwise(nn.LayerNorm(name="ln_attn"), x) if pre else x)
         if affine:
             weights, attended = affine_attention(q, kv, goal, h)
         else:
@@ -267,14 +285,16 @@ class CrossAttentionBlock(nn.Module):
                 attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
         self.sow("intermediates", "attention_weights", weights)
         attended = attended.reshape(x.shape)
-        x = tokenwise(nn.LayerNorm(name="ln_attn"), x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended))
-        ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), x)
-        ff = tokenwise(nn.Dense(e, kernel_init=_xavier, name="ff_out"), nn.relu(ff_in))
-        return tokenwise(nn.LayerNorm(name="ln_ff"), x + ff)
+        x = x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended)
+        if cfg.norm == "post":
+            x = tokenwise(nn.LayerNorm(name="ln_attn"), x)
+        ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), tokenwise(nn.LayerNorm(name="ln_ff"), x) if pre else x)
+        x = x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="ff_out"), nn.relu(ff_in))
+        return tokenwise(nn.LayerNorm(name="ln_ff"), x) if cfg.norm == "post" else x
 
 
 class CrossAttentionFusion(nn.Module):
-    """State tokens attend to goal tokens through ``attn_layers`` blocks; returns the mean-pooled tokens."""
+    """State tokens attend to goal tokens through ``attn_layers`` blocks; returns the pooled tokens (``pooling``)."""
 
     config: NetworkConfig
     obs_tokens: tuple[Token, ...]
@@ -282,7 +302,7 @@ class CrossAttentionFusion(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
-        """``obs [..., obs_size]``, ``goal [..., goal_size]`` -> ``[..., embed_dim]``."""
+        """``obs [..., obs_size]``, ``goal [..., goal_size]`` -> ``[..., embed_dim]`` (``"flatten"``: ``[..., S * embed_dim]``)."""
         cfg = self.config
         x = StateTokens(self.obs_tokens, cfg.embed_dim, name="state_tokens")(obs)
         goal_tokens = None
@@ -292,7 +312,35 @@ class CrossAttentionFusion(nn.Module):
             goal_tokens = GoalTokens(self.goal_size, cfg.embed_dim, whole, name="goal_tokens")(source)
         for i in range(cfg.attn_layers):
             x = CrossAttentionBlock(cfg, self.goal_size, name=f"block_{i}")(x, goal, goal_tokens)
+        if cfg.norm == "pre":
+            x = tokenwise(nn.LayerNorm(name="ln_final"), x)
+        if cfg.pooling == "flatten":
+            return x.reshape(*x.shape[:-2], -1)
+        if cfg.pooling == "query":
+            return QueryPool(cfg.heads, name="pool")(x)
         return jnp.mean(x, axis=-2)
+
+
+class QueryPool(nn.Module):
+    """One learned query's multi-head attention over the tokens ``[..., S, E] -> [..., E]``.
+
+    Sows its weights ``[..., heads, S]`` into ``intermediates/pool_weights``.
+    """
+
+    heads: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        e = x.shape[-1]
+        d = e // self.heads
+        query = self.param("query", _type_init, (self.heads, d))
+        kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), x)
+        k = kv[..., :e].reshape(*x.shape[:-1], self.heads, d)
+        v = kv[..., e:].reshape(*x.shape[:-1], self.heads, d)
+        weights = jax.nn.softmax(jnp.sum(k * query, -1) * d**-0.5, axis=-2)  # [..., S, H]
+        self.sow("intermediates", "pool_weights", jnp.moveaxis(weights, -1, -2))
+        pooled = jnp.sum(weights[..., None] * v, axis=-3).reshape(*x.shape[:-2], e)
+        return nn.Dense(e, kernel_init=_xavier, name="out")(pooled)
 
 
 class ConcatActor(nn.Module):

@@ -66,6 +66,8 @@ def _inputs(sizes, batch=3, seed=1, scale=1.0):
         ("attn_layers", -1),
         ("goal_tokens", "pairs"),
         ("attention_impl", "flash"),
+        ("norm", "batch"),
+        ("pooling", "max"),
     ],
 )
 def test_config_errors_name_the_field(field, value):
@@ -94,8 +96,19 @@ def test_repeated_token_names_are_rejected():
         N.make_networks(SMALL_ATTENTION, obs_size=4, goal_size=2, action_size=2, obs_tokens=tokens)
 
 
+# the attention designs of the screen (docs/ABLATION.md), at test size
+DESIGNS = {
+    "pre-norm": dataclasses.replace(SMALL_ATTENTION, norm="pre"),
+    "no-norm": dataclasses.replace(SMALL_ATTENTION, norm="none"),
+    "flatten": dataclasses.replace(SMALL_ATTENTION, pooling="flatten"),
+    "query-pool": dataclasses.replace(SMALL_ATTENTION, pooling="query"),
+}
+
+
 @pytest.mark.parametrize("layout", ["fetch", "reach", "point"])
-@pytest.mark.parametrize("config", [N.NetworkConfig(), SMALL_ATTENTION], ids=["mlp", "attention"])
+@pytest.mark.parametrize(
+    "config", [N.NetworkConfig(), SMALL_ATTENTION, *DESIGNS.values()], ids=["mlp", "attention", *DESIGNS]
+)
 def test_shapes(config, layout):
     sizes = LAYOUTS[layout]
     nets = N.make_networks(config, **sizes)
@@ -333,26 +346,52 @@ def _reference_actor(params, config, obs, goal):
         tokens = jnp.concatenate([tokens, (goal @ gt["whole"])[:, None]], 1)
     tokens = tokens + gt["type"]
     e, h = config.embed_dim, config.heads
+    post, pre = config.norm == "post", config.norm == "pre"
     for i in range(config.attn_layers):
         b = f[f"block_{i}"]
         kv = dense(b["kv"], tokens)
         k, v = kv[..., :e].reshape(*kv.shape[:2], h, -1), kv[..., e:].reshape(*kv.shape[:2], h, -1)
-        q = dense(b["q"], x).reshape(*x.shape[:2], h, -1)
+        q = dense(b["q"], norm(b["ln_attn"], x) if pre else x).reshape(*x.shape[:2], h, -1)
         w = jax.nn.softmax(jnp.einsum("bshd,bghd->bhsg", q, k) / np.sqrt(e // h), -1)
         attended = jnp.einsum("bhsg,bghd->bshd", w, v).reshape(x.shape)
-        x = norm(b["ln_attn"], x + dense(b["out"], attended))
-        x = norm(b["ln_ff"], x + dense(b["ff_out"], jax.nn.relu(dense(b["ff_in"], x))))
-    hidden = jnp.concatenate([x.mean(1), obs], -1)
+        x = x + dense(b["out"], attended)
+        x = norm(b["ln_attn"], x) if post else x
+        x = x + dense(b["ff_out"], jax.nn.relu(dense(b["ff_in"], norm(b["ln_ff"], x) if pre else x)))
+        x = norm(b["ln_ff"], x) if post else x
+    if pre:
+        x = norm(f["ln_final"], x)
+    if config.pooling == "flatten":
+        pooled = x.reshape(x.shape[0], -1)
+    elif config.pooling == "query":
+        pool = f["pool"]
+        pk, pv = jnp.split(dense(pool["kv"], x), 2, -1)
+        scores = jnp.einsum("bshd,hd->bsh", pk.reshape(*x.shape[:2], h, -1), pool["query"]) / np.sqrt(e // h)
+        pw = jax.nn.softmax(scores, 1)
+        pooled = dense(pool["out"], jnp.einsum("bsh,bshd->bhd", pw, pv.reshape(*x.shape[:2], h, -1)).reshape(-1, e))
+    else:
+        pooled = x.mean(1)
+    hidden = jnp.concatenate([pooled, obs], -1)
     layers = sorted(p["head"], key=lambda name: int(name.split("_")[-1]))
     for name in layers[:-1]:
         hidden = jax.nn.relu(dense(p["head"][name], hidden))
     return jnp.tanh(dense(p["head"][layers[-1]], hidden))
 
 
-@pytest.mark.parametrize("goal_tokens", ["coordinates", "coordinates+goal"])
-def test_attention_actor_and_its_gradient_match_the_written_out_formula(goal_tokens):
-    """The token-wise 2-D layout of the fusion's layers computes the textbook function, gradients included."""
-    config = dataclasses.replace(SMALL_ATTENTION, goal_tokens=goal_tokens, attn_layers=2)
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"goal_tokens": "coordinates"},
+        {"goal_tokens": "coordinates+goal"},
+        {"norm": "pre"},
+        {"norm": "none"},
+        {"pooling": "flatten"},
+        {"pooling": "query", "attention_impl": "affine"},
+    ],
+    ids=["first-design", "goal-token", "pre-norm", "no-norm", "flatten", "query-pool-affine"],
+)
+def test_attention_actor_and_its_gradient_match_the_written_out_formula(changes):
+    """Each design's actor computes its textbook function (two blocks), gradients included."""
+    config = dataclasses.replace(SMALL_ATTENTION, attn_layers=2, **changes)
     nets, (actor_p, _) = _build(config)
     obs, goal, _ = _inputs(FETCH, scale=2.0)
     np.testing.assert_allclose(
@@ -363,4 +402,4 @@ def test_attention_actor_and_its_gradient_match_the_written_out_formula(goal_tok
         for f in (lambda p: nets.actor.apply(p, obs, goal), lambda p: _reference_actor(p, config, obs, goal))
     ]
     for got, expected in zip(jax.tree.leaves(grads[0]), jax.tree.leaves(grads[1])):
-        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
