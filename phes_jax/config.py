@@ -468,6 +468,21 @@ def flatten(data: Mapping[str, Any]) -> list[tuple[str, Any]]:
 # ---------------------------------------------------------------- presets and overrides
 
 
+def field_defaults() -> dict[str, Any]:
+    """``{"network.norm": "post", ...}``: every section field's default, by its dotted key.
+
+    A config saved before a field existed was run with that field's default, so a saved config that lacks the
+    key is compared as if it held the default (``phes_jax.run.differences``).
+    """
+    out = {}
+    for section, classes in SECTIONS.items():
+        for cls in classes:
+            for name, field in _fields(cls).items():
+                if field.default is not dataclasses.MISSING:
+                    out[f"{section}.{name}"] = field.default
+    return out
+
+
 def load_preset(name: str) -> dict[str, Any]:
     """Reads a preset by experiment name (``E0`` ... ``baselines``, ``cpu``) or JSON path.
 

@@ -427,9 +427,12 @@ def differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     """``"key: saved A, now B"`` for every dotted key whose value differs between config dicts ``a`` and ``b``.
 
     ``description`` is free text that nothing trains by, so it is not compared: a run whose preset's description
-    was reworded is still the same run (resumable, and done for ``experiments.ablation``).
+    was reworded is still the same run (resumable, and done for ``experiments.ablation``). A section field that
+    one side lacks counts as its default (``config.field_defaults``): a config saved before the field existed
+    ran with it.
     """
-    fa, fb = dict(cfg.flatten(a)), dict(cfg.flatten(b))
+    defaults = cfg.field_defaults()
+    fa, fb = ({**defaults, **dict(cfg.flatten(d))} for d in (a, b))
     keys = (set(fa) | set(fb)) - {"description"}
     return [f"{k}: saved {fa.get(k)!r}, now {fb.get(k)!r}" for k in sorted(keys) if fa.get(k) != fb.get(k)]
 

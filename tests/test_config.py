@@ -157,3 +157,16 @@ def test_help_lists_every_key_with_its_meaning():
     assert keys == (cfg.STATIC_KEYS | cfg.TRACED_KEYS)
     assert all(meaning for _, _, _, meaning in rows)
     assert {k for k, _, traced, _ in rows if traced} == cfg.TRACED_KEYS
+
+
+def test_a_saved_config_without_a_newer_field_compares_as_its_default():
+    """A config saved before a field existed ran with its default: not a difference; any other value is."""
+    from phes_jax import run
+
+    now = cfg.to_dict(cfg.from_dict(cfg.load_preset("E2")))
+    saved = json.loads(json.dumps(now))
+    del saved["network"]["norm"]
+    assert run.differences(saved, now) == []
+    changed = cfg.set_key(now, "network.norm", "pre")
+    assert run.differences(saved, changed) == ["network.norm: saved 'post', now 'pre'"]
+    assert run.differences(now, cfg.set_key(now, "network.hidden", 200)) == ["network.hidden: saved 208, now 200"]
