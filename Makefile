@@ -101,6 +101,7 @@ ablation-report: docs
 # (tests/test_docs.py fails while one is out of date).
 docs: install
 	$(BIN)/python -m experiments.report
+	$(BIN)/python -m experiments.screen
 	$(BIN)/python -m experiments.docs
 
 # For a GPU host without internet access (docs/GPU.md): what a Python 3.12 image with jax, flax, optax,

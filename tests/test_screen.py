@@ -1,10 +1,13 @@
 """The attention-design screen's grid (experiments/screen_attention_cpu.json, docs/ABLATION.md)."""
 
+import shutil
+
 import jax
+import numpy as np
 import pytest
 
 import envs
-from experiments import ablation
+from experiments import ablation, screen
 from phes_jax import config as cfg
 from phes_jax import networks
 
@@ -44,3 +47,53 @@ def test_each_design_is_size_matched_to_e0_and_uses_uniform_her(job):
     ours = dict(cfg.flatten(cfg.to_dict(config)))
     changed = {k for k in ours if k != "description" and ours[k] != e2.get(k)}
     assert changed and all(k.startswith(DESIGN_KEYS) for k in changed), changed
+
+
+def _seed(score, first_learns=None):
+    return screen.SeedResult(score, first_learns, None, score, score, 1.0, 1.0, "cpu, 2 CPUs")
+
+
+def test_the_screen_score_is_the_mean_of_the_last_ten_epochs():
+    epochs = np.arange(1, 61)
+    values = np.where(epochs > 50, 0.8, 0.1)
+    values[-1] = 0.7
+    r = screen.seed_result(epochs, values, {"host": {"cpu": "x", "cpus": 2}})
+    assert r.score == pytest.approx(0.79)
+    assert r.first_learns == 51 and r.first_90 is None and r.best == pytest.approx(0.8)
+
+
+def test_stage2_takes_the_three_best_and_breaks_ties_by_the_earlier_epoch_at_half():
+    seed0 = {
+        "a": _seed(0.90, 40),
+        "b": _seed(0.89, 20),  # within 0.02 of a and earlier at 0.5: ahead of a
+        "c": _seed(0.60, 30),
+        "d": _seed(0.59, None),  # never at 0.5: stays behind c
+        "e": _seed(0.10),
+    }
+    assert screen.stage2(seed0) == ["b", "a", "c"]
+
+
+def test_the_rule_owes_seeds_then_chooses_only_a_design_that_learns_on_every_seed():
+    designs = ["a", "b", "c", "d"]
+    results = {"a": {0: _seed(0.9)}, "b": {0: _seed(0.8)}, "c": {0: _seed(0.7)}}
+    assert screen.decide(designs, results).owed == [("d", 0)]
+    results["d"] = {0: _seed(0.1)}
+    decision = screen.decide(designs, results)
+    assert decision.stage2 == ["a", "b", "c"] and ("a", 1) in decision.owed and decision.chosen is None
+    results["a"].update({1: _seed(0.95), 2: _seed(0.4)})  # a seed under 0.5: a is out
+    results["b"].update({1: _seed(0.7), 2: _seed(0.6)})
+    results["c"].update({1: _seed(0.8), 2: _seed(0.8)})
+    assert screen.decide(designs, results).chosen == "c"  # 0.767 against b's 0.700
+    for d in ("b", "c"):
+        results[d][2] = _seed(0.2)
+    decision = screen.decide(designs, results)
+    assert decision.chosen is None and decision.none_learns
+
+
+def test_screen_md_equals_what_the_committed_results_give(tmp_path):
+    committed = ablation.RESULTS.parent / GRID.stem
+    results = tmp_path / GRID.stem
+    if committed.is_dir():
+        shutil.copytree(committed, results)
+    text = screen.build(results, SCREEN)
+    assert (committed / screen.SCREEN).read_text() == text, "experiments/results/screen_attention_cpu: run make docs"
