@@ -186,7 +186,8 @@ def plot(runs: dict[str, report.Run], path: Path) -> None:
 def build(results_dir: Path, grid: ablation.Grid) -> str:
     """Writes ``SCREEN.md`` (and the figure, once a run is in) into ``results_dir``; returns the text."""
     (task, _), = grid.tasks
-    designs = [c.name for c in grid.controls]
+    designs = [c.name for c in grid.controls if c.exp != report.REFERENCE]
+    references = [report.REFERENCE, *(c.name for c in grid.controls if c.exp == report.REFERENCE)]
     results, runs = load(results_dir, task) if results_dir.is_dir() else ({}, {})
     decision = decide(designs, results)
     lines = [
@@ -200,7 +201,7 @@ def build(results_dir: Path, grid: ablation.Grid) -> str:
         "",
     ]
     rows = []
-    for name in [report.REFERENCE, *designs]:
+    for name in [*references, *designs]:
         params = runs[name].summary.get("params", {}).get("total") if name in runs else None
         for seed, r in sorted(results.get(name, {}).items()):
             rows.append([

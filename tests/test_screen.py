@@ -13,7 +13,7 @@ from phes_jax import networks
 
 GRID = ablation.ROOT / "experiments" / "screen_attention_cpu.json"
 SCREEN = ablation.load_grid(GRID)
-DESIGNS = [j for j in ablation.jobs(SCREEN) if j.group == ablation.CONTROL]
+DESIGNS = [j for j in ablation.jobs(SCREEN) if j.group == ablation.CONTROL and j.exp == "E2"]
 # what a design may change against E2 on the screen's schedule: the network and the learning rates
 DESIGN_KEYS = ("network.", "ddpg.actor_lr", "ddpg.critic_lr")
 
