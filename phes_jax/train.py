@@ -12,7 +12,8 @@ Loops, outermost first:
          left over when the runs are fewer than the devices; ``make_mesh``).
   epoch  ``lax.scan`` over ``cycles_per_epoch`` cycles, then one batch of
          ``eval_episodes`` deterministic test episodes (``evaluate``; twice as
-         many, half with held-out goals, when the env has a ``goal_box``).
+         many, half with held-out goals, when the env has a ``goal_box``) and
+         the ``diagnostics`` of the networks on their first states.
   cycle  reset all ``num_envs`` envs; ``lax.scan`` over the ``T`` rollout steps
          (``agent.act`` with exploration, ``env.step``) -> ``Episodes``;
          ``buffer.add`` (PHES insertion priorities from ``agent.td_error``);
@@ -37,7 +38,7 @@ from flax import struct
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 import envs
-from phes_jax import ddpg, networks, replay
+from phes_jax import ddpg, diagnostics, networks, replay
 from phes_jax.config import Config, ConfigError, HParams, batched_hparams
 from phes_jax.types import Episodes
 
@@ -270,6 +271,7 @@ def make_train(
             agent_state = agent.update_target(agent_state)
         metrics = {k: jnp.mean(v) for k, v in metrics.items()}
         metrics["train/success"] = final_success(episodes)
+        metrics["train/goal_moved"] = diagnostics.goal_moved(episodes)
         metrics.update({f"train/{k}": v for k, v in env_metrics.items()})
         new = state.replace(
             agent=agent_state,
@@ -304,7 +306,10 @@ def make_train(
         state, per_cycle = jax.lax.scan(cycle, state, None, length=config.cycles_per_epoch)
         rng, k_eval = jax.random.split(state.rng)
         metrics = {k: jnp.mean(v) for k, v in per_cycle.items()}
-        metrics.update(evaluate(state.agent, k_eval)[0])
+        eval_metrics, test = evaluate(state.agent, k_eval)
+        metrics.update(eval_metrics)
+        # what the networks make of the goal, on the test episodes' first states
+        metrics.update(diagnostics.goal_use(nets, agent, state.agent, test.obs[:, 0], test.goal[:, 0]))
         metrics.update(buffer.stats(state.buffer, progress(state.updates)))
         metrics["train/env_steps"] = state.env_steps
         metrics["train/updates"] = state.updates
