@@ -20,8 +20,15 @@ is skipped; one made with another config is reported as stale and not rerun
 (delete the folder to rerun it); a run folder left by an interrupted run is
 resumed. After a run its ``metrics.jsonl``, ``metrics.csv``, ``config.json``
 and ``summary.json`` are copied to the results folder (checkpoints, buffers and
-TensorBoard files stay in the run folder); for an attention network the
-attention weights of its last checkpoint too (``experiments.attention_plot``).
+TensorBoard files stay in the run folder), and its policy file
+``policy.msgpack`` is written there from its last checkpoint (``phes_jax.policy``:
+every seed's actor parameters and normalisers as trained, about 560 KB a seed
+on FetchPush), which ``phes_jax.render`` and ``phes_jax.evaluate`` play without the
+checkpoints; for an attention network the attention weights of its last
+checkpoint too (``experiments.attention_plot``). A done pair whose results lack
+the policy file gets it from its run folder's last checkpoint where that is
+still there (with or without ``--budget``); where it is not, the driver says
+so and the pair stays done.
 A main experiment on a Fetch task is then played on the original
 gymnasium-robotics envs (``phes_jax.evaluate``, ``--transfer-episodes`` per seed,
 with ``--original-python``, the side environment of ``make reference-venv``) and
@@ -82,7 +89,7 @@ import envs
 from envs.fetch import TASKS as FETCH_TASKS
 from phes_jax import config as cfg
 from experiments import cost
-from phes_jax import evaluate, run, runfolder, runlog
+from phes_jax import evaluate, policy, run, runfolder, runlog
 from phes_jax.checkpoint import latest_epoch
 
 PROG = "experiments.ablation"
@@ -96,6 +103,7 @@ CONTROL = "control"
 RESULT_FILES = (runlog.JSONL, runlog.CSV, run.CONFIG_FILE, run.SUMMARY_FILE)  # summary last: it marks a pair done
 ATTENTION_FILE = "attention.json"
 TRANSFER_FILE = evaluate.RESULT_FILE
+POLICY_FILE = policy.FILE
 # OpenAI baselines HER, per MPI worker (docs/DESIGN.md, section 6; experiments/presets/baselines.json is 19 workers)
 ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
@@ -515,6 +523,27 @@ def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfe
     return subprocess.run(command).returncode
 
 
+def write_policy(job: Job, runs_dir: Path, results_dir: Path, python: str) -> int:
+    """``phes_jax.policy`` of the job's run folder's last checkpoint, written to its results folder; returns its exit
+    status."""
+    command = [python, "-m", "phes_jax.policy", str(job.folder(runs_dir)),
+               "--out", str(job.folder(results_dir) / POLICY_FILE)]  # fmt: skip
+    print(f"{PROG}: {job.task} {job.label}: {shlex.join(command)}", flush=True)
+    return subprocess.run(command).returncode
+
+
+def fill_policy(job: Job, runs_dir: Path, results_dir: Path, python: str) -> int:
+    """A done job whose results lack the policy file gets it from its run folder's last checkpoint, where that is
+    still there; without one it says so (the pair stays done). Returns the exit status (0 when nothing ran)."""
+    if (job.folder(results_dir) / POLICY_FILE).is_file():
+        return 0
+    if latest_epoch(job.folder(runs_dir) / runfolder.CHECKPOINTS) is None:
+        print(f"{PROG}: {job.task} {job.label}: no {POLICY_FILE} in its results and no checkpoint in "
+              f"{job.folder(runs_dir)} to write it from")  # fmt: skip
+        return 0
+    return write_policy(job, runs_dir, results_dir, python)
+
+
 def epochs_logged(folder: Path) -> int:
     """The last epoch in a run folder's metrics (0: none yet)."""
     return max((int(r["epoch"]) for r in runlog.read_rows(folder)), default=0)
@@ -546,9 +575,9 @@ def execute(
     time_limit: float | None = None,
 ) -> Outcome:
     """Runs one job (``stop_after``: at most that many epochs of it; ``time_limit``: the epochs that end within
-    that many seconds; then a checkpoint), and once it has trained its last epoch copies its results and, for an
-    attention network, its attention weights, then plays its policies on the original envs (``transfer``, for the
-    jobs that ``transfers``; None: not)."""
+    that many seconds; then a checkpoint), and once it has trained its last epoch copies its results, writes its
+    policy file and, for an attention network, its attention weights, then plays its policies on the original envs
+    (``transfer``, for the jobs that ``transfers``; None: not)."""
     out = job.folder(runs_dir)
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
     command += ["--stop-after", str(stop_after)] if stop_after is not None else []
@@ -561,7 +590,8 @@ def execute(
     if not finished:
         return Outcome(status, train_s, False)
     target = copy_results(job, runs_dir, results_dir)
-    if resolve(job).network.kind == "attention":
+    status = write_policy(job, runs_dir, results_dir, python)
+    if status == 0 and resolve(job).network.kind == "attention":
         attention = [
             python, "-m", "experiments.attention_plot", str(out),
             "--out", str(target / ATTENTION_FILE), "--png", str(out / "attention.png"),
@@ -755,6 +785,9 @@ def run_budget(
     if args.dry_run:
         return 0
     failed, ran, paused, applied = [], [], [], []
+    for job in selected:
+        if where[job.task, job.label] == DONE and fill_policy(job, runs_dir, results_dir, sys.executable) != 0:
+            failed.append(f"{job.task} {job.label} (writing its {POLICY_FILE} failed)")
     for entry in owed:
         job = entry[0]
         reserve = transfer_reserve(job) if transfer is not None else 0.0
@@ -917,7 +950,9 @@ def _run(argv: Sequence[str] | None) -> int:
         status = 0
         if where in (TODO, RESUME):
             status = execute(job, runs_dir, results_dir, resume=where == RESUME, transfer=transfer).status
-        elif where == DONE and transfer is not None and transfers(job):
+        elif where == DONE:
+            status = fill_policy(job, runs_dir, results_dir, sys.executable)
+        if where == DONE and status == 0 and transfer is not None and transfers(job):
             if not (job.folder(results_dir) / TRANSFER_FILE).is_file():
                 if (job.folder(runs_dir) / runfolder.CHECKPOINTS).is_dir():
                     status = play_transfer(job, runs_dir, results_dir, transfer, sys.executable)

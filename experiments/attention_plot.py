@@ -2,14 +2,20 @@
 
     python -m experiments.attention_plot RUN [--out RUN/attention.json] [--png PATH] [--episodes 16]
 
-Restores the last checkpoint of the run folder ``RUN`` (``phes_jax.checkpoint``),
-takes each seed's ``--episodes`` most recently stored episodes from its replay
-(observations and the goals they were played for, as the actor saw them in the
-last cycle), normalises them with that seed's running statistics and runs the
-actor on them. The weights of every cross-attention block, averaged over those
+Reads the run folder ``RUN``'s agents: from its last checkpoint
+(``phes_jax.checkpoint``), or, in a folder without checkpoints, from its policy
+file (``phes_jax.policy``). With a checkpoint the inputs are each seed's
+``--episodes`` most recently stored episodes from its replay (observations and
+the goals they were played for, as the actor saw them in the last cycle); a
+policy file holds no replay, so the inputs are then ``--episodes``
+deterministic episodes of each seed's policy played in the run's env
+(``Trainer.rollout`` from ``PRNGKey(0)``), with their goals. Each seed's
+inputs are normalised with that seed's running statistics and the actor runs
+on them. The weights of every cross-attention block, averaged over those
 observations, are written per seed to a small JSON file (the one the ablation
-report draws; no checkpoint is needed after this) and drawn, averaged over
-the seeds, as one heat map per block and head.
+report draws; no checkpoint is needed after this; ``inputs`` says where they
+came from) and drawn, averaged over the seeds, as one heat map per block and
+head.
 """
 
 from __future__ import annotations
@@ -29,41 +35,76 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from phes_jax import config as cfg  # noqa: E402
-from phes_jax import networks, run, train  # noqa: E402
-from phes_jax.checkpoint import Checkpoints, latest_epoch  # noqa: E402
+from phes_jax import ddpg, networks, policy, run, runfolder, train  # noqa: E402
+from phes_jax.checkpoint import Checkpoints  # noqa: E402
 
 PROG = "experiments.attention_plot"
 FILE = "attention.json"
 
 
-def restore(folder: Path) -> tuple[train.Trainer, train.TrainState, int]:
-    """The trainer and the train state of the run in ``folder`` at its last checkpoint.
-
-    Returns:
-      ``(trainer, state, epoch)``; ``state`` holds every run (seed) of the folder.
+def restore(folder: Path) -> tuple[train.Trainer, policy.Source]:
+    """The trainer of the run in ``folder`` and the source of its agents (its last checkpoint, else its policy file).
 
     Raises:
-      ValueError: no run config, no checkpoint, a sweep, or a network without attention.
+      ValueError: no run config, neither a checkpoint nor a policy file, a sweep, or a network without attention.
     """
     folder = Path(folder)
-    path = folder / run.CONFIG_FILE
-    if not path.is_file():
+    if not (folder / run.CONFIG_FILE).is_file():
         raise ValueError(f"{folder} holds no run ({run.CONFIG_FILE} is missing)")
-    config = cfg.from_dict(json.loads(path.read_text()))
+    config = runfolder.read_config(folder)
     if config.network.kind != "attention":
         raise ValueError(f"{folder} trained network.kind={config.network.kind!r}, which has no attention")
     if config.sweep:
         raise ValueError(f"{folder} is a sweep; attention is read from runs of one grid point (its seeds)")
-    epoch = latest_epoch(folder / "checkpoints")
-    if epoch is None:
-        raise ValueError(f"{folder / 'checkpoints'} holds no checkpoint")
+    source = policy.choose(folder)
     trainer = train.make_train(config)
-    checkpoints = Checkpoints(folder / "checkpoints")
+    if source.policy is not None:
+        policy.check_matches(source.policy, trainer, folder / policy.FILE)
+    return trainer, source
+
+
+def load_inputs(
+    trainer: train.Trainer, source: policy.Source, episodes: int
+) -> tuple[ddpg.AgentState, list[tuple[jax.Array, jax.Array]], str]:
+    """Every seed's agent and the raw inputs its attention is averaged over, and a sentence saying what they are.
+
+    From a checkpoint: the agents and each seed's ``episodes`` most recently stored episodes (``recent_inputs``);
+    from a policy file: its agents and ``episodes`` deterministic episodes of each seed's policy (``played_inputs``).
+
+    Returns:
+      ``(agents, [(obs [n, obs_size], goal [n, goal_size]) per seed], about)``.
+    """
+    if source.policy is not None:
+        agents = policy.restore(trainer, source)
+        about = (f"{episodes} deterministic episodes of each seed's policy in the run's env (PRNGKey(0)), with their "
+                 "goals (the run folder holds a policy file, no replay)")  # fmt: skip
+        return agents, played_inputs(trainer, agents, episodes), about
+    abstract = train.abstract_state(trainer)
+    checkpoints = Checkpoints(source.folder / runfolder.CHECKPOINTS)
     try:
-        state, _ = checkpoints.restore(epoch, train.abstract_state(trainer))
+        fields = checkpoints.restore_fields(
+            source.epoch, {"agent": abstract.agent, "buffer": abstract.buffer}, jax.devices()[0]
+        )
     finally:
         checkpoints.close()
-    return trainer, state, epoch
+    inputs = [
+        recent_inputs(jax.tree.map(lambda x: x[r], fields["buffer"].storage), episodes)
+        for r in range(trainer.config.num_runs)
+    ]
+    about = f"the {episodes} most recently stored episodes of each seed's replay, with their original goals"
+    return fields["agent"], inputs, about
+
+
+def played_inputs(trainer: train.Trainer, agents: ddpg.AgentState, episodes: int) -> list[tuple[jax.Array, jax.Array]]:
+    """Observations (before each action) and goals of ``episodes`` deterministic episodes of each run's agent,
+    ``[(obs [episodes * T, obs_size], goal [episodes * T, goal_size]) per run]``."""
+    play = jax.jit(lambda agent, rng: trainer.rollout(agent, rng, episodes, explore=False)[0])
+    out = []
+    for r in range(trainer.config.num_runs):
+        played = play(jax.tree.map(lambda x: x[r], agents), jax.random.PRNGKey(0))
+        obs, goal = played.obs[:, :-1], played.goal
+        out.append((obs.reshape(-1, obs.shape[-1]), goal.reshape(-1, goal.shape[-1])))
+    return out
 
 
 def recent_inputs(storage: Any, episodes: int) -> tuple[jax.Array, jax.Array]:
@@ -85,8 +126,14 @@ def recent_inputs(storage: Any, episodes: int) -> tuple[jax.Array, jax.Array]:
     return obs.reshape(-1, obs.shape[-1]), goal.reshape(-1, goal.shape[-1])
 
 
-def attention_record(trainer: train.Trainer, state: train.TrainState, epoch: int, episodes: int) -> dict[str, Any]:
-    """The actor's attention weights of every seed, averaged over its recent replay inputs.
+def attention_record(
+    trainer: train.Trainer,
+    agents: ddpg.AgentState,
+    inputs: list[tuple[jax.Array, jax.Array]],
+    epoch: int,
+    about: str,
+) -> dict[str, Any]:
+    """The actor's attention weights of every seed, averaged over its inputs (``load_inputs``).
 
     Returns:
       A JSON-able dict: ``weights`` ``[seeds][blocks][heads][state tokens][goal tokens]``
@@ -94,19 +141,17 @@ def attention_record(trainer: train.Trainer, state: train.TrainState, epoch: int
     """
     config = trainer.config
     weights = []
-    for r in range(config.num_runs):
-        agent = jax.tree.map(lambda x: x[r], state.agent)
-        storage = jax.tree.map(lambda x: x[r], state.buffer.storage)
-        obs, goal = recent_inputs(storage, episodes)
-        inputs = trainer.agent.normalize(agent, obs, goal)
-        w = networks.attention_weights(trainer.networks.actor, agent.online.actor, *inputs)
+    for r, (obs, goal) in enumerate(inputs):
+        agent = jax.tree.map(lambda x: x[r], agents)
+        normalized = trainer.agent.normalize(agent, obs, goal)
+        w = networks.attention_weights(trainer.networks.actor, agent.online.actor, *normalized)
         weights.append(np.asarray(jnp.mean(w, axis=1), np.float64).round(6).tolist())
     return {
         "env": config.env,
         "epoch": epoch,
         "seeds": config.num_runs,
-        "observations_per_seed": episodes * trainer.env.episode_length,
-        "inputs": f"the {episodes} most recently stored episodes of each seed's replay, with their original goals",
+        "observations_per_seed": int(inputs[0][0].shape[0]),
+        "inputs": about,
         "state_tokens": [t.name for t in trainer.env.obs_tokens],
         "goal_tokens": networks.goal_token_names(config.network, trainer.env.goal_size),
         "weights": weights,
@@ -149,17 +194,20 @@ def plot_attention(record: dict[str, Any], path: Path, title: str) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns 0, or 2 (one line on stderr) for a folder it cannot read."""
     p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
-    p.add_argument("run", metavar="RUN", help="run folder of an E2/E3 (attention) run, with checkpoints")
+    p.add_argument("run", metavar="RUN",
+                   help=f"run folder of an E2/E3 (attention) run, with checkpoints or a policy file ({policy.FILE})")
     p.add_argument("--out", help=f"the JSON to write (default: RUN/{FILE})")
     p.add_argument("--png", help="the figure to write (default: the JSON's path with .png)")
-    p.add_argument("--episodes", type=int, default=16, help="recent replay episodes per seed (default: 16)")
+    p.add_argument("--episodes", type=int, default=16,
+                   help="recent replay episodes per seed, or, from a policy file, episodes played per seed (default: 16)")
     args = p.parse_args(argv)
     out = Path(args.out) if args.out else Path(args.run) / FILE
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-        trainer, state, epoch = restore(Path(args.run))
-        record = attention_record(trainer, state, epoch, args.episodes)
+        trainer, source = restore(Path(args.run))
+        agents, inputs, about = load_inputs(trainer, source, args.episodes)
+        record = attention_record(trainer, agents, inputs, source.epoch, about)
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2

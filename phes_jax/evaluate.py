@@ -5,7 +5,8 @@
 
 Every run of the folder (each seed, each sweep point) plays ``--episodes``
 deterministic episodes (no exploration noise) with its agent of the chosen
-checkpoint, on each backend:
+checkpoint (or, in a folder without checkpoints, of its policy file,
+``phes_jax.policy``), on each backend:
 
 * ``mjx``: the run's own MJX env (the trainer's evaluation episodes, as
   ``eval/success`` counts them), all runs in one jitted rollout;
@@ -67,7 +68,7 @@ from tqdm import tqdm
 
 from envs.fetch import PHYSICS_FIELDS
 from phes_jax import config as cfg
-from phes_jax import ddpg, gym_worker, run, runfolder, train
+from phes_jax import ddpg, gym_worker, policy, run, runfolder, train
 
 PROG = "phes_jax.evaluate"
 BACKENDS = ("mjx", "gymnasium")
@@ -92,7 +93,7 @@ class Plan:
       config: the run's saved config.
       trainer: ``train.make_train`` of it, its env sized for every run's episodes at once.
       folder: the run folder.
-      epoch: the checkpoint played (epochs done).
+      epoch: the epoch played (epochs done).
       backends: the backends to play, in ``BACKENDS`` order.
       episodes: episodes per run.
       seed: the first episode's reset seed (gymnasium) / the PRNG seed of the MJX episodes.
@@ -100,6 +101,8 @@ class Plan:
       workers: processes stepping the original envs.
       out: the result file.
       regions: the goal regions to play (``REGIONS`` order), for a run with a ``goal_box``; () for one without.
+      source: where the agents come from (``policy.choose``: the checkpoint of ``epoch``, or the policy file);
+        None: the checkpoint of ``epoch``.
     """
 
     config: cfg.Config
@@ -113,6 +116,7 @@ class Plan:
     workers: int
     out: Path
     regions: tuple[str, ...] = ()
+    source: policy.Source | None = None
 
     @property
     def goal_box(self) -> tuple[float, ...] | None:
@@ -248,7 +252,7 @@ def prepare(args: Any) -> Plan:
                 f"--original-python {args.original_python} does not exist: make reference-venv builds the side "
                 "environment with gymnasium-robotics 1.4.2"
             )
-    epoch = runfolder.choose_epoch(folder, args.epoch)
+    source = policy.choose(folder, args.epoch)
     out = Path(args.out) if args.out else folder / RESULT_FILE
     if out.suffix.lower() != ".json":
         raise cfg.ConfigError(f"--out {out}: the result is written as JSON; name a .json file")
@@ -256,13 +260,15 @@ def prepare(args: Any) -> Plan:
     # the env is sized for every run's episodes in one call (MJX-Warp's contact pool)
     sized = dataclasses.replace(config, eval_episodes=max(config.eval_episodes, args.episodes))
     trainer = train.make_train(sized)
+    if source.policy is not None:
+        policy.check_matches(source.policy, trainer, folder / policy.FILE)
     envs_total = config.num_runs * args.episodes
     workers = min(args.workers or os.cpu_count() or 1, envs_total)
     return Plan(
         config=config,
         trainer=trainer,
         folder=folder,
-        epoch=epoch,
+        epoch=source.epoch,
         backends=backends,
         episodes=args.episodes,
         seed=args.seed,
@@ -270,6 +276,7 @@ def prepare(args: Any) -> Plan:
         workers=workers,
         out=out,
         regions=regions,
+        source=source,
     )
 
 
@@ -527,16 +534,15 @@ def compare(result: dict[str, Any]) -> list[str]:
 def execute(plan: Plan) -> dict[str, Any]:
     """Plays the plan's backends and writes the result file; returns what it wrote."""
     config, trainer = plan.config, plan.trainer
-    agents = runfolder.restore_agents(trainer, plan.folder, plan.epoch)
-    labels = [f"{label + ' ' if label else ''}seed {s}" for label, _ in cfg.point_hparams(config)
-              for s in range(config.seeds)]
+    agents = policy.restore(trainer, plan.source or policy.Source(plan.folder, plan.epoch))
+    labels = policy.run_labels(config)
     result: dict[str, Any] = {"env": config.env, "epoch": plan.epoch, "episodes": plan.episodes, "seed": plan.seed,
                               "runs": labels}
     box, env = plan.goal_box, trainer.env
     if plan.regions:
         result["goal_box"] = list(box)
         result["regions"] = {}
-    policy = agent_policy(trainer.agent, agents, config.num_runs) if "gymnasium" in plan.backends else None
+    acting = agent_policy(trainer.agent, agents, config.num_runs) if "gymnasium" in plan.backends else None
     for region in plan.regions or (None,):
         played_here: dict[str, Any] = {}
         if "mjx" in plan.backends:
@@ -547,7 +553,7 @@ def execute(plan: Plan) -> dict[str, Any]:
                 check_goals(f"the run's env ({region})", goals, goal_centre(env), box, region)
             played_here["mjx"] = _section(success, time.perf_counter() - t, physics=env.physics)
         if "gymnasium" in plan.backends:
-            played_here["gymnasium"] = play_region(plan, policy, region)
+            played_here["gymnasium"] = play_region(plan, acting, region)
         if region is None:
             result.update(played_here)
         else:
@@ -601,7 +607,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, plan = checked
     run.use_compile_cache(args.compile_cache)
     regions = f" in each goal region ({', '.join(plan.regions)})" if plan.regions else ""
-    print(f"{PROG}: {args.run}: {plan.config.env} epoch {plan.epoch}, {plan.config.num_runs} run(s) x "
+    source = plan.source.what if plan.source is not None else "checkpoint"
+    print(f"{PROG}: {args.run}: {plan.config.env} epoch {plan.epoch} (its {source}), {plan.config.num_runs} run(s) x "
           f"{plan.episodes} episodes{regions} on {', '.join(plan.backends)}", file=sys.stderr)
     try:
         result = execute(plan)

@@ -7,7 +7,9 @@
 The run folder's ``config.json`` is read as ``phes_jax.run --resume`` reads it,
 and ``train.make_train`` rebuilds its env and agent; of the checkpoint only
 the agent is read (not the replay buffers), and of its vmapped runs axis one
-run is kept. The episodes are the trainer's evaluation episodes
+run is kept. A folder without checkpoints plays its policy file
+(``phes_jax.policy``, ``policy.msgpack``: the actors and normalisers alone)
+instead. The episodes are the trainer's evaluation episodes
 (``Trainer.rollout`` without exploration), played as one batch in one jitted
 ``lax.scan``. Each env state is then drawn with MuJoCo from the ``MjModel`` the
 env was built from: ``qpos``, ``mocap_pos`` and ``mocap_quat`` go into an
@@ -46,7 +48,7 @@ from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
-from phes_jax import ddpg, run, runfolder, train  # noqa: E402
+from phes_jax import ddpg, policy, run, runfolder, train  # noqa: E402
 
 PROG = "phes_jax.render"
 MARKER_SITE = "target0"
@@ -98,10 +100,12 @@ class Plan:
       config: the run's saved config.
       trainer: ``train.make_train(config)``.
       folder: the run folder.
-      epoch: the checkpoint drawn (epochs done).
+      epoch: the epoch drawn (epochs done).
       run: the chosen run's index on the vmapped runs axis (``point * seeds + seed index``).
       label: its sweep point (``""`` without a sweep).
       out: the video file.
+      source: where the agent comes from (``policy.choose``: the checkpoint of ``epoch``, or the policy file);
+        None: the checkpoint of ``epoch``.
     """
 
     config: cfg.Config
@@ -111,6 +115,7 @@ class Plan:
     run: int
     label: str
     out: Path
+    source: policy.Source | None = None
 
 
 def _point(text: str) -> tuple[float, float, float]:
@@ -208,26 +213,30 @@ def prepare(args: argparse.Namespace) -> Plan:
         raise cfg.ConfigError(
             f"--point {args.point} is out of range: the run has {len(labels)} sweep point(s) ({grid})"
         )
-    epoch = runfolder.choose_epoch(folder, args.epoch)
+    source = policy.choose(folder, args.epoch)
     out = Path(args.out)
     if out.suffix.lower() != ".mp4":
         raise cfg.ConfigError(f"--out {out}: the video is written as mp4; name a .mp4 file")
     run.check_writable(out.parent)
     trainer = train.make_train(config)
+    if source.policy is not None:
+        policy.check_matches(source.policy, trainer, folder / policy.FILE)
     return Plan(
         config=config,
         trainer=trainer,
         folder=folder,
-        epoch=epoch,
+        epoch=source.epoch,
         run=args.point * config.seeds + args.seed_index,
         label=labels[args.point],
         out=out,
+        source=source,
     )
 
 
 def restore_policy(plan: Plan) -> ddpg.AgentState:
-    """The chosen run's agent at the chosen checkpoint (of the train state, only the agent is read)."""
-    agents = runfolder.restore_agents(plan.trainer, plan.folder, plan.epoch)
+    """The chosen run's agent at the chosen epoch: of a checkpoint only the agent is read; of a policy file the
+    actor and normalisers (``policy.agent_state``)."""
+    agents = policy.restore(plan.trainer, plan.source or policy.Source(plan.folder, plan.epoch))
     return jax.tree.map(lambda x: x[plan.run], agents)
 
 
@@ -359,8 +368,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args, plan = checked
     which = f"{plan.config.env} epoch {plan.epoch}, seed index {args.seed_index}"
+    source = plan.source.what if plan.source is not None else "checkpoint"
     which += f", sweep point {plan.label}" if plan.label else ""
-    print(f"{PROG}: rendering {args.run}: {which}", file=sys.stderr)
+    print(f"{PROG}: rendering {args.run}: {which} (from its {source})", file=sys.stderr)
     run.use_compile_cache(args.compile_cache)
     env = plan.trainer.env
     fps = args.fps or 1.0 / env.dt

@@ -1,8 +1,9 @@
 """Reading a finished ``phes_jax.run`` run folder: its config, its checkpoints, its trained agents.
 
-The commands that use a trained run (``phes_jax.render``, ``phes_jax.evaluate``)
-check their inputs with these before anything is compiled; every bad input is a
-``ConfigError`` that names it.
+The commands that use a trained run (``phes_jax.render``, ``phes_jax.evaluate``,
+``phes_jax.policy``) check their inputs with these before anything is compiled;
+every bad input is a ``ConfigError`` that names it. A folder that holds a
+policy file instead of checkpoints is read through ``phes_jax.policy.choose``.
 """
 
 from __future__ import annotations
@@ -20,15 +21,17 @@ from phes_jax.checkpoint import Checkpoints, saved_epochs
 CHECKPOINTS = "checkpoints"
 
 
-def read_config(folder: Path, purpose: str) -> cfg.Config:
-    """The saved config of the Fetch run in ``folder``.
+def read_config(folder: Path, purpose: str | None = None) -> cfg.Config:
+    """The saved config of the run in ``folder``, which must be a Fetch run when ``purpose`` is given.
 
     Args:
       folder: a run folder (``phes_jax.run --out``).
-      purpose: what the caller does with Fetch runs only, for the error on other envs ("rendering draws").
+      purpose: what the caller does with Fetch runs only, for the error on other envs ("rendering draws");
+        None: a run of any env.
 
     Raises:
-      ConfigError: no such folder, no or invalid ``config.json``, or a run of an env that is no Fetch task.
+      ConfigError: no such folder, no or invalid ``config.json``, or (``purpose``) a run of an env that is no
+        Fetch task.
     """
     if not folder.is_dir():
         raise cfg.ConfigError(f"no run folder {folder}")
@@ -39,7 +42,7 @@ def read_config(folder: Path, purpose: str) -> cfg.Config:
         config = cfg.from_dict(json.loads(saved.read_text()))
     except json.JSONDecodeError as e:
         raise cfg.ConfigError(f"{saved} is not valid JSON: {e}") from e
-    if config.env not in TASKS:
+    if purpose is not None and config.env not in TASKS:
         raise cfg.ConfigError(
             f"{folder} is a {config.env} run: {config.env} has no MuJoCo model; {purpose} the Fetch tasks "
             f"({', '.join(TASKS)})"
@@ -74,4 +77,4 @@ def restore_agents(trainer: train.Trainer, folder: Path, epoch: int) -> ddpg.Age
         checkpoints.close()
 
 
-__all__ = ["CHECKPOINTS", "choose_epoch", "number", "read_config", "restore_agents"]
+__all__ = ["CHECKPOINTS", "choose_epoch", "read_config", "restore_agents"]

@@ -21,7 +21,7 @@ from envs.point import PointReach
 from experiments import ablation, attention_plot
 from experiments import report as ablation_report
 from phes_jax import config as cfg
-from phes_jax import report, run, runlog, train
+from phes_jax import policy, report, run, runlog, train
 from phes_jax.replay import storage as storage_lib
 from phes_jax.types import Episodes
 from tests.conftest import FAST_ENV, write_results
@@ -263,6 +263,15 @@ def test_main_fetch_experiments_and_generalization_controls_are_played_on_the_or
         assert play[play.index("--original-python") + 1] == str(python)
         assert play[play.index("--episodes") + 1] == "7"
         assert "--region" not in play  # a goal-box run plays both regions by default
+    # every finished run's policy file is written into its results folder, right after its results are copied
+    trained_folders = [c[c.index("--out") + 1] for c in commands if c[2] == "phes_jax.run"]
+    written = [c for c in commands if c[2] == "phes_jax.policy"]
+    assert [c[3] for c in written] == trained_folders
+    for c in written:
+        job = next(j for j in ablation.jobs(grid) if str(j.folder(runs_dir)) == c[3])
+        assert c[c.index("--out") + 1] == str(job.folder(results_dir) / ablation.POLICY_FILE)
+        trained_at = next(i for i, d in enumerate(commands) if d[2] == "phes_jax.run" and d[d.index("--out") + 1] == c[3])
+        assert commands.index(c) == trained_at + 1
     trained = [c[c.index("--env") + 1] + " " + c[c.index("--exp") + 1] for c in commands if c[2] == "phes_jax.run"]
     assert sorted(trained) == ["FetchReach E0", "FetchReach E0", "FetchReach E1", "PointReach E0", "PointReach E0",
                                "PointReach E2"]  # fmt: skip
@@ -629,9 +638,12 @@ def test_tiny_pointreach_grid_end_to_end(tmp_path):
     proc = subprocess.run(argv, capture_output=True, text=True, cwd=root, env=FAST_ENV, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert sorted(p.name for p in (results / "PointReach" / "E2").iterdir()) == [
-        ablation.ATTENTION_FILE, run.CONFIG_FILE, runlog.CSV, runlog.JSONL, run.SUMMARY_FILE,
+        ablation.ATTENTION_FILE, run.CONFIG_FILE, runlog.CSV, runlog.JSONL, ablation.POLICY_FILE, run.SUMMARY_FILE,
     ]  # fmt: skip
-    assert sorted(p.name for p in (results / "PointReach" / "gen-E0").iterdir()) == sorted(ablation.RESULT_FILES)
+    assert sorted(p.name for p in (results / "PointReach" / "gen-E0").iterdir()) == sorted(
+        [*ablation.RESULT_FILES, ablation.POLICY_FILE]
+    )
+    assert policy.read(results / "PointReach" / "E2" / ablation.POLICY_FILE).spec.runs == ("seed 0", "seed 1")
     rows = runlog.read_rows(results / "PointReach" / "gen-E0")
     assert len(rows) == 4 and all(0.0 <= r[report.HELDOUT_SUCCESS] <= 1.0 for r in rows)
     attention = json.loads((results / "PointReach" / "E2" / ablation.ATTENTION_FILE).read_text())

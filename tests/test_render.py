@@ -45,7 +45,7 @@ def no_rollout(monkeypatch):
         ("missing", [], r"no run folder .*missing"),
         ("empty", [], r"holds no config\.json"),
         ("point", [], r"PointReach run: PointReach has no MuJoCo model; rendering draws the Fetch tasks"),
-        ("no_checkpoint", [], r"holds no checkpoint yet"),
+        ("no_checkpoint", [], r"holds neither a checkpoint \(checkpoints/.*\) nor a policy file \(policy\.msgpack"),
         ("sweep", ["--seed-index", "2"], r"--seed-index 2 is out of range: the run has 2 seeds \(0 \.\.\. 1\)"),
         ("sweep", ["--point", "2"], r"--point 2 is out of range: .*0: ddpg\.gamma=0\.9; 1: ddpg\.gamma=0\.95"),
         ("sweep", ["--epoch", "3"], r"--epoch 3: .* holds checkpoints of epochs \[1\] only"),
