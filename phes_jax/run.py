@@ -391,12 +391,53 @@ def _on_cpu() -> bool:
     return jax.default_backend() == "cpu"
 
 
+def schedule_text(data: dict[str, Any]) -> str:
+    """The schedule of a config dict (``config.to_dict``'s form) in words: ``"16 envs, 40 updates of batch 256 per
+    cycle, 10 cycles per epoch, 150 epochs, 50 evaluation episodes per epoch, replay capacity 100,000, 1 seed"``."""
+    flat = dict(cfg.flatten(data))
+    seeds = flat["seeds"]
+    return (
+        f"{flat['num_envs']} envs, {flat['updates_per_cycle']} updates of batch {flat['batch_size']} per cycle, "
+        f"{flat['cycles_per_epoch']} cycles per epoch, {flat['epochs']} epochs, {flat['eval_episodes']} evaluation "
+        f"episodes per epoch, replay capacity {flat['replay.capacity']:,}, {seeds} seed{'s' if seeds != 1 else ''}"
+    )
+
+
+def run_description(data: dict[str, Any], exp: str) -> str:
+    """The ``description`` of a run of preset ``exp`` with the config dict ``data`` (``config.to_dict``'s form): the
+    preset's own text, then the run's schedule (``schedule_text``) and every key set apart from the preset, with
+    the preset's value beside it.
+
+        E0: uniform HER ... (baselines 3 x 256). This run: 16 envs, 40 updates of batch 256 per cycle, ...
+        Apart from preset E0: num_envs=16 (E0: 256), updates_per_cycle=40 (E0: 270), ..., env.impl="c"
+
+    A preset's text may state its own schedule; where the run's differs, the list beside it says so.
+
+    Raises:
+      ConfigError: an unknown preset.
+    """
+    preset = cfg.load_preset(exp)
+    name = Path(exp).stem
+    text = str(preset.get("description", "")).strip().rstrip(".") or f"Preset {name}"
+    ours = dict(cfg.flatten(data))
+    theirs = {**cfg.field_defaults(), **dict(cfg.flatten(preset))}
+    apart = []
+    for key, value in ours.items():
+        if key == "description" or (key == "sweep" and not value) or theirs.get(key, cfg.ConfigError) == value:
+            continue
+        was = f" ({name}: {json.dumps(theirs[key])})" if key in theirs else ""
+        apart.append(f"{key}={json.dumps(value, separators=(',', ':'))}{was}")
+    extra = f" Apart from preset {name}: {', '.join(apart)}." if apart else f" As preset {name}."
+    return f"{text}. This run: {schedule_text(data)}.{extra}"
+
+
 def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cfg.Config:
-    """The config the command line asks for.
+    """The config the command line asks for; its ``description`` is ``run_description`` of the preset.
 
     Args:
       args: parsed arguments.
-      saved: the run folder's saved config when resuming, else None.
+      saved: the run folder's saved config when resuming, else None (a resume without other options takes it
+        whole, its description too).
 
     Raises:
       ConfigError: unknown experiment, key or value; a bad sweep.
@@ -420,7 +461,8 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
         data = cfg.set_sweep(data, key, [v for v in values.split(",") if v.strip()])
     # the env's own machine-dependent choices (the Fetch physics implementation) go into the saved config
     data = {**data, "env_overrides": envs.resolve(data["env"], data.get("env_overrides", {}))}
-    return cfg.from_dict(data)
+    config = cfg.from_dict(data)
+    return dataclasses.replace(config, description=run_description(cfg.to_dict(config), args.exp or "E0"))
 
 
 def differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:

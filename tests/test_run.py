@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,6 +146,76 @@ def test_dry_run_prints_the_resolved_config_and_says_cpu(capsys):
     assert "running on the CPU with the small CPU default" in out.err
     assert "replay.alpha = 0.3  (traced)" in out.out
     assert "num_envs = 20" in out.out  # the CPU default
+
+
+# the schedule sentence of a run's description (run.schedule_text), read back independently of how it is written
+SCHEDULE = re.compile(
+    r"This run: (\d+) envs, (\d+) updates of batch (\d+) per cycle, (\d+) cycles per epoch, (\d+) epochs, (\d+) "
+    r"evaluation episodes per epoch, replay capacity ([\d,]+), (\d+) seeds?\."
+)
+SETTINGS = ("num_envs", "updates_per_cycle", "batch_size", "cycles_per_epoch", "epochs", "eval_episodes",
+            "replay.capacity", "seeds")  # fmt: skip
+RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
+
+
+def described(description: str) -> dict:
+    """The settings a description states: its schedule sentence's, and every ``key=value (preset: value)`` set apart
+    from the preset, as ``{key: (value, preset's)}``."""
+    match = SCHEDULE.search(description)
+    assert match, description
+    schedule = {k: int(v.replace(",", "")) for k, v in zip(SETTINGS, match.groups())}
+    tail = description[match.end():]
+    items = re.findall(r"([\w.]+)=(\S+?)(?: \(\w+: ([^)]+)\))?(?:, |\.$)", tail.split(": ", 1)[-1])
+    assert tail.startswith(" Apart from preset ") or tail.startswith(" As preset "), tail
+    apart = {k: (json.loads(v), json.loads(p) if p else None) for k, v, p in items}
+    return {"schedule": schedule, "apart": apart}
+
+
+def test_a_runs_description_states_its_own_settings_beside_its_presets_text():
+    args = run.build_parser().parse_args(["--exp", "E1", "--env", "FetchPush", "--size", "full", "--num-envs", "16",
+                                          "--set", "updates_per_cycle=40", "--set", "batch_size=256",
+                                          "--set", "replay.alpha=0.0", "--set", "env.impl=c"])  # fmt: skip
+    config = run.resolve_config(args, None)
+    preset = cfg.load_preset("E1")
+    assert config.description.startswith(preset["description"] + ". This run: ")
+    stated = described(config.description)
+    flat = dict(cfg.flatten(cfg.to_dict(config)))
+    assert stated["schedule"] == {k: flat[k] for k in SETTINGS}
+    assert stated["schedule"]["num_envs"] == 16 and stated["schedule"]["batch_size"] == 256
+    # every key set apart from the preset, and no other, with the preset's value beside it
+    assert stated["apart"] == {"num_envs": (16, 256), "updates_per_cycle": (40, 270), "batch_size": (256, 4864),
+                               "replay.alpha": (0.0, 0.6), "env.impl": ("c", None)}  # fmt: skip
+    # the preset as it is: its text, its schedule, nothing apart
+    same = run.resolve_config(run.build_parser().parse_args(["--exp", "E1", "--size", "full", "--set", "env.impl=c"]), None)
+    assert described(same.description)["schedule"]["num_envs"] == preset["num_envs"]
+    assert described(same.description)["apart"] == {"env.impl": ("c", None)}
+    # a resume with no other option keeps the saved description
+    saved = {**cfg.to_dict(config), "description": "saved"}
+    assert run.resolve_config(run.build_parser().parse_args(["--resume"]), saved).description == "saved"
+
+
+def test_every_committed_run_config_describes_the_runs_own_settings():
+    """Each committed run folder's config.json says in its description what its envs, updates, batch, cycles,
+    epochs, evaluation episodes, buffer and seeds were, and every figure of envs or of updates of a batch in it is
+    the run's own, or the preset's value of a key it states was set apart."""
+    paths = sorted(RESULTS.rglob(run.CONFIG_FILE))
+    assert len(paths) >= 29
+    for path in paths:
+        data = json.loads(path.read_text())
+        flat, text = dict(cfg.flatten(data)), data["description"]
+        stated = described(text)
+        assert stated["schedule"] == {k: flat[k] for k in SETTINGS}, path
+        for key, (value, _) in stated["apart"].items():
+            assert flat[key] == value, (path, key)
+
+        def allowed(key):
+            return {flat[key]} | ({stated["apart"][key][1]} if key in stated["apart"] else set())
+
+        for n in re.findall(r"(\d[\d,]*) envs\b", text):
+            assert int(n.replace(",", "")) in allowed("num_envs"), (path, n)
+        for u, b in re.findall(r"(\d[\d,]*) updates of batch (\d[\d,]*)", text):
+            assert int(u.replace(",", "")) in allowed("updates_per_cycle"), (path, u)
+            assert int(b.replace(",", "")) in allowed("batch_size"), (path, b)
 
 
 def cli(out, *extra, cache):
