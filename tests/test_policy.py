@@ -250,6 +250,7 @@ def test_the_driver_writes_the_policy_file_of_a_done_pair_from_its_checkpoint(tm
     assert "phes_jax.policy" not in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_attention_weights_of_a_folder_holding_only_the_policy_file(tmp_path):
     """Without a replay, the inputs are deterministic episodes of each seed's policy; the weights are its actor's
     on them."""
