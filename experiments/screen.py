@@ -165,13 +165,16 @@ def load(results_dir: Path, task: str) -> tuple[dict[str, dict[int, SeedResult]]
     return results, runs
 
 
-def plot(runs: dict[str, report.Run], path: Path) -> None:
-    """Eval success against epoch of every run (E0 in black), one line per design and seed."""
+def plot(runs: dict[str, report.Run], references: Sequence[str], path: Path) -> None:
+    """Eval success against epoch of every run (E0 in black, its other references grey and dashed), one line per
+    design and seed."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, r in sorted(runs.items()):
         epochs, _, values = r.curve(SUCCESS)
         for i in range(values.shape[1]):
-            style = dict(color="black", lw=2) if name == report.REFERENCE else dict(lw=1)
+            style = dict(lw=1)
+            if name in references:
+                style = dict(color="black", lw=2) if name == report.REFERENCE else dict(color="grey", lw=1, ls="--")
             ax.plot(epochs, values[:, i], label=name if i == 0 else None, **style)
     ax.set_xlabel("epoch (8,000 env steps)")
     ax.set_ylabel("eval success")
@@ -215,7 +218,7 @@ def build(results_dir: Path, grid: ablation.Grid) -> str:
               "first epoch at 0.9", "env steps/s", "wall min", "host"]  # fmt: skip
     lines += [markdown_table(header, rows), ""]
     if runs:
-        plot(runs, results_dir / FIGURE)
+        plot(runs, references, results_dir / FIGURE)
         lines += [f"![eval success of every screen run]({FIGURE})", ""]
     lines.append("## The rule, as it stands")
     lines.append("")
