@@ -25,7 +25,9 @@ from phes_jax.types import Episodes
 MOVED = 0.01  # metres
 
 
-def goal_use(nets: networks.Networks, agent: ddpg.Agent, state: ddpg.AgentState, obs: jax.Array, goal: jax.Array) -> dict[str, jax.Array]:
+def goal_use(
+    nets: networks.Networks, agent: ddpg.Agent, state: ddpg.AgentState, obs: jax.Array, goal: jax.Array
+) -> dict[str, jax.Array]:
     """The ``diag/`` metrics of the online actor and critic on raw ``obs [B, obs_size]`` and ``goal [B, goal_size]``."""
     obs_n, goal_n = agent.normalize(state, obs, goal)
     other = jnp.roll(goal_n, 1, axis=0)
@@ -43,7 +45,8 @@ def goal_use(nets: networks.Networks, agent: ddpg.Agent, state: ddpg.AgentState,
             ("actor", nets.actor, actor, (obs_n, goal_n)),
             ("critic", nets.critic, critic, (obs_n, goal_n, action)),
         ):
-            out[f"diag/{name}_attention_entropy"] = attention_entropy(networks.attention_weights(module, params, *inputs))
+            weights = networks.attention_weights(module, params, *inputs)
+            out[f"diag/{name}_attention_entropy"] = attention_entropy(weights)
     return out
 
 

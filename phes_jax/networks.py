@@ -266,7 +266,8 @@ class CrossAttentionBlock(nn.Module):
         else:
             kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), goal_tokens)
         pre = cfg.norm == "pre"
-        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), tokenwise(nn.LayerNorm(name="ln_attn"), x) if pre else x)
+        q_in = tokenwise(nn.LayerNorm(name="ln_attn"), x) if pre else x
+        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), q_in)
         if affine:
             weights, attended = affine_attention(q, kv, goal, h)
         else:
@@ -288,7 +289,8 @@ class CrossAttentionBlock(nn.Module):
         x = x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended)
         if cfg.norm == "post":
             x = tokenwise(nn.LayerNorm(name="ln_attn"), x)
-        ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), tokenwise(nn.LayerNorm(name="ln_ff"), x) if pre else x)
+        ff_in = tokenwise(nn.LayerNorm(name="ln_ff"), x) if pre else x
+        ff_in = tokenwise(nn.Dense(cfg.ff_dim, kernel_init=_xavier, name="ff_in"), ff_in)
         x = x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="ff_out"), nn.relu(ff_in))
         return tokenwise(nn.LayerNorm(name="ln_ff"), x) if cfg.norm == "post" else x
 
@@ -302,7 +304,8 @@ class CrossAttentionFusion(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
-        """``obs [..., obs_size]``, ``goal [..., goal_size]`` -> ``[..., embed_dim]`` (``"flatten"``: ``[..., S * embed_dim]``)."""
+        """``obs [..., obs_size]``, ``goal [..., goal_size]`` -> ``[..., embed_dim]``
+        (``pooling="flatten"``: ``[..., S * embed_dim]``)."""
         cfg = self.config
         x = StateTokens(self.obs_tokens, cfg.embed_dim, name="state_tokens")(obs)
         goal_tokens = None

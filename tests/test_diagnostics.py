@@ -60,5 +60,7 @@ def test_goal_moved_counts_episodes_whose_achieved_goal_moved_more_than_a_centim
     ag[1, -1, 1] = 0.005  # 5 mm: not moved
     ag[2, 3, 2] = 0.05  # moved and came back: not moved
     ag[3, -1] = 0.01  # 1.7 cm along the diagonal
-    episodes = Episodes(obs=jnp.zeros((4, 6, 25)), ag=jnp.asarray(ag), goal=jnp.zeros((4, 5, 3)), action=jnp.zeros((4, 5, 4)))
+    episodes = Episodes(
+        obs=jnp.zeros((4, 6, 25)), ag=jnp.asarray(ag), goal=jnp.zeros((4, 5, 3)), action=jnp.zeros((4, 5, 4))
+    )
     assert float(diagnostics.goal_moved(episodes)) == pytest.approx(0.5)
