@@ -51,7 +51,8 @@ def committed():
 
 
 def flat(config):
-    return dict(cfg.flatten(cfg.to_dict(config)))
+    """A config's dotted keys, without its description (free text that states the run's own settings)."""
+    return {k: v for k, v in cfg.flatten(cfg.to_dict(config)) if k != "description"}
 
 
 def test_main_experiments_share_each_tasks_settings(committed):

@@ -292,7 +292,10 @@ def test_budget_without_a_cost_model_gives_no_run_an_epoch_bound_from_its_estima
     commands = []
 
     def fake_run(command, **kwargs):
-        """A phes_jax.run that trains every epoch at once (faster than its estimate)."""
+        """A phes_jax.run that trains every epoch at once (faster than its estimate); the driver's later steps
+        (the policy file) succeed without doing anything."""
+        if "phes_jax.run" not in command:
+            return subprocess.CompletedProcess(command, 0)
         commands.append(command)
         out = Path(command[command.index("--out") + 1])
         job = next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out)
