@@ -417,6 +417,20 @@ def settings_section(ctx: Context) -> str:
     return f"{head}\n\n" + markdown_table(header, rows) if rows else f"{head}\n\nNo results yet."
 
 
+def save_success_figure(ctx: Context, fig: Any, ax: Any, title: str, name: str) -> Path:
+    """Finishes a figure of eval success against env steps (the 90% line, axes, legend) and saves it as
+    ``ctx.folder / (ctx.prefix + name)``."""
+    ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
+    ax.set(xlabel="env steps per seed", ylabel="eval success rate", ylim=(-0.02, 1.02), title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path = ctx.folder / f"{ctx.prefix}{name}"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path | None:
     """Eval success vs env steps per seed of ``names`` on ``task``: seed mean, 95% bootstrap band of the mean."""
     present = [ctx.get(task, n) for n in names if ctx.get(task, n) is not None]
@@ -428,15 +442,7 @@ def plot_learning_curves(ctx: Context, task: str, names: Sequence[str]) -> Path 
         point, band = bootstrap(values.T[:, None, :], _curve_mean, ctx.reps, ctx.seed)
         ax.plot(steps, point, color=f"C{i}", label=f"{r.name} (mean of {values.shape[1]} seeds)")
         ax.fill_between(steps, band[0], band[1], color=f"C{i}", alpha=0.2, linewidth=0)
-    ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
-    ax.set(xlabel="env steps per seed", ylabel="eval success rate", ylim=(-0.02, 1.02), title=task)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    path = ctx.folder / f"{ctx.prefix}curves_{task}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_success_figure(ctx, fig, ax, task, f"curves_{task}.png")
 
 
 def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final success") -> str:
@@ -665,16 +671,8 @@ def plot_generalization(ctx: Context, task: str, gens: Sequence[Run]) -> Path:
             ax.plot(steps, point, color=f"C{i}", linestyle=style,
                     label=f"{r.name}, {what} (mean of {values.shape[1]} seeds)")  # fmt: skip
             ax.fill_between(steps, band[0], band[1], color=f"C{i}", alpha=0.15, linewidth=0)
-    ax.axhline(TARGET, color="gray", linestyle=":", linewidth=0.8)
-    ax.set(xlabel="env steps per seed", ylabel="eval success rate", ylim=(-0.02, 1.02),
-           title=f"{task}: training region and held-out goals")  # fmt: skip
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    path = ctx.folder / f"{ctx.prefix}generalization_{task}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    title = f"{task}: training region and held-out goals"
+    return save_success_figure(ctx, fig, ax, title, f"generalization_{task}.png")
 
 
 def played_regions(r: Run) -> dict[int, tuple[dict[str, Any], dict[str, dict[str, float]]]]:
