@@ -566,22 +566,30 @@ def execute(plan: Plan) -> dict[str, Any]:
     return result
 
 
-def play_region(plan: Plan, policy: Policy, region: str | None) -> dict[str, Any]:
-    """The ``gymnasium`` section of the plan's runs on the original: episode ``i`` reset with ``--seed + i``
+def play_plan_original(plan: Plan, policy: Policy, region: str | None) -> OriginalEpisodes:
+    """The plan's episodes on the original, every run's in one batch: episode ``i`` reset with ``--seed + i``
     (``region`` None), or with the first of ``gym_worker.region_seed(--seed, i, 0, 1, ...)`` whose goal lies in
-    ``region`` of the run's ``goal_box``.
+    ``region`` of the run's ``goal_box``. ``success`` is ``[runs * episodes]``, run-major."""
+    config = plan.config
+    episodes = np.arange(plan.episodes)
+    if region is None:
+        seeds, goals = np.tile(plan.seed + episodes, config.num_runs), None
+    else:
+        seeds, goals = np.tile(episodes, config.num_runs), GoalRegion(plan.seed, plan.goal_box, region)
+    env_id = f"{config.env}-{ORIGINAL_VERSION}"
+    return play_original(plan.original_python, env_id, seeds, policy, plan.workers, plan.trainer.env.episode_length,
+                         goals=goals)  # fmt: skip
+
+
+def play_region(plan: Plan, policy: Policy, region: str | None) -> dict[str, Any]:
+    """The ``gymnasium`` section of the plan's runs on the original (``play_plan_original``).
 
     Raises:
       ValueError: the original's threshold, or its goal-range centre, differs from the run's env's.
     """
     config, env = plan.config, plan.trainer.env
     env_id = f"{config.env}-{ORIGINAL_VERSION}"
-    episodes = np.arange(plan.episodes)
-    if region is None:
-        seeds, goals = np.tile(plan.seed + episodes, config.num_runs), None
-    else:
-        seeds, goals = np.tile(episodes, config.num_runs), GoalRegion(plan.seed, plan.goal_box, region)
-    played = play_original(plan.original_python, env_id, seeds, policy, plan.workers, env.episode_length, goals=goals)
+    played = play_plan_original(plan, policy, region)
     if abs(played.header["distance_threshold"] - env.config.distance_threshold) > 1e-12:
         raise ValueError(f"{env_id}'s distance_threshold is {played.header['distance_threshold']}, the run's "
                          f"{env.config.distance_threshold}")

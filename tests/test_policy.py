@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import ablation, attention_plot
+from experiments import ablation, attention_plot, policy_precision
 from phes_jax import config as cfg
 from phes_jax import evaluate, networks, normalizer, policy, render, run, runfolder, train
 from phes_jax.checkpoint import Checkpoints
@@ -274,3 +274,23 @@ def test_attention_weights_of_a_folder_holding_only_the_policy_file(tmp_path):
         want = networks.attention_weights(trainer.networks.actor, agent.online.actor, *trainer.agent.normalize(agent, obs, goal))
         np.testing.assert_allclose(record["weights"][r], np.asarray(jnp.mean(want, axis=1)), atol=2e-6)
     assert not np.allclose(record["weights"][0], record["weights"][1])
+
+
+def test_the_paired_float16_comparison_reads_the_difference_from_the_discordant_episodes():
+    a = np.array([1, 1, 1, 0, 0], bool)
+    b = np.array([1, 0, 1, 1, 1], bool)
+    r = policy_precision.paired(a, b)
+    assert (r["lost"], r["gained"]) == (1, 2)
+    assert r["float32"] == pytest.approx(0.6) and r["float16"] == pytest.approx(0.8)
+    assert r["difference"] == pytest.approx(0.2)
+    half = 1.959964 * np.sqrt((3 / 5 - 0.2**2) / 5)
+    assert r["difference_ci95"] == pytest.approx([0.2 - half, 0.2 + half])
+    assert r["mcnemar_p"] == pytest.approx(1.0)
+    # ten episodes gained, none lost: the exact two-sided McNemar p is 2 / 2**10
+    many = policy_precision.paired(np.zeros(100, bool), np.arange(100) < 10)
+    assert many["mcnemar_p"] == pytest.approx(2 / 2**10)
+    assert many["difference_ci95"][0] > 0
+    same = policy_precision.paired(a, a)
+    assert same["difference"] == 0 and same["difference_ci95"] == [0, 0] and same["mcnemar_p"] == 1.0
+    with pytest.raises(ValueError, match="equal non-empty"):
+        policy_precision.paired(a, b[:4])
