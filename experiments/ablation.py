@@ -24,8 +24,9 @@ TensorBoard files stay in the run folder), and its policy file
 ``policy.msgpack`` is written there from its last checkpoint (``phes_jax.policy``:
 every seed's actor parameters and normalisers as trained, about 560 KB a seed
 on FetchPush), which ``phes_jax.render`` and ``phes_jax.evaluate`` play without the
-checkpoints; for an attention network the attention weights of its last
-checkpoint too (``experiments.attention_plot``). A done pair whose results lack
+checkpoints; for a network with attention the attention weights of its last
+checkpoint too (``experiments.attention_plot``: the actor's, or where only the
+critic has attention the critic's). A done pair whose results lack
 the policy file gets it from its run folder's last checkpoint where that is
 still there (with or without ``--budget``); where it is not, the driver says
 so and the pair stays done.
@@ -576,8 +577,8 @@ def execute(
 ) -> Outcome:
     """Runs one job (``stop_after``: at most that many epochs of it; ``time_limit``: the epochs that end within
     that many seconds; then a checkpoint), and once it has trained its last epoch copies its results, writes its
-    policy file and, for an attention network, its attention weights, then plays its policies on the original envs
-    (``transfer``, for the jobs that ``transfers``; None: not)."""
+    policy file and, for a network with attention (either half), its attention weights, then plays its policies
+    on the original envs (``transfer``, for the jobs that ``transfers``; None: not)."""
     out = job.folder(runs_dir)
     command = [python, "-m", "phes_jax.run", *job.argv, "--out", str(out), *(["--resume"] if resume else [])]
     command += ["--stop-after", str(stop_after)] if stop_after is not None else []
@@ -591,7 +592,7 @@ def execute(
         return Outcome(status, train_s, False)
     target = copy_results(job, runs_dir, results_dir)
     status = write_policy(job, runs_dir, results_dir, python)
-    if status == 0 and resolve(job).network.kind == "attention":
+    if status == 0 and resolve(job).network.attention_halves():
         attention = [
             python, "-m", "experiments.attention_plot", str(out),
             "--out", str(target / ATTENTION_FILE), "--png", str(out / "attention.png"),

@@ -1,6 +1,8 @@
-"""Attention weights of a trained cross-attention actor (E2/E3): state tokens x goal tokens, per head.
+"""Attention weights of a trained cross-attention actor or critic (E2/E3, or the attention half of a split
+``network.kind``): state tokens x goal tokens, per head.
 
-    python -m experiments.attention_plot RUN [--out RUN/attention.json] [--png PATH] [--episodes 16]
+    python -m experiments.attention_plot RUN [--network actor|critic] [--out RUN/attention.json] [--png PATH] \\
+        [--episodes 16]
 
 Reads the run folder ``RUN``'s agents: from its last checkpoint
 (``phes_jax.checkpoint``), or, in a folder without checkpoints, from its policy
@@ -10,8 +12,11 @@ the goals they were played for, as the actor saw them in the last cycle); a
 policy file holds no replay, so the inputs are then ``--episodes``
 deterministic episodes of each seed's policy played in the run's env
 (``Trainer.rollout`` from ``PRNGKey(0)``), with their goals. Each seed's
-inputs are normalised with that seed's running statistics and the actor runs
-on them. The weights of every cross-attention block, averaged over those
+inputs are normalised with that seed's running statistics and the network runs
+on them: ``--network`` (default: the actor if it has attention, else the
+critic; a half without attention is an error), the critic with the online
+actor's deterministic action (it needs a checkpoint: a policy file holds only
+the actor). The weights of every cross-attention block, averaged over those
 observations, are written per seed to a small JSON file (the one the ablation
 report draws; no checkpoint is needed after this; ``inputs`` says where they
 came from) and drawn, averaged over the seeds, as one heat map per block and
@@ -34,7 +39,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from phes_jax import config as cfg  # noqa: E402
 from phes_jax import ddpg, networks, policy, run, runfolder, train  # noqa: E402
 from phes_jax.checkpoint import Checkpoints  # noqa: E402
 
@@ -42,25 +46,52 @@ PROG = "experiments.attention_plot"
 FILE = "attention.json"
 
 
-def restore(folder: Path) -> tuple[train.Trainer, policy.Source]:
-    """The trainer of the run in ``folder`` and the source of its agents (its last checkpoint, else its policy file).
+def restore(folder: Path, network: str | None = None) -> tuple[train.Trainer, policy.Source, str]:
+    """The trainer of the run in ``folder``, the source of its agents (its last checkpoint, else its policy file)
+    and the half whose attention is read: ``network`` (``"actor"`` or ``"critic"``), or for None the actor if it
+    has attention, else the critic.
 
     Raises:
-      ValueError: no run config, neither a checkpoint nor a policy file, a sweep, or a network without attention.
+      ValueError: no run config, a network without attention or ``network`` a half without it, a sweep, neither
+        a checkpoint nor a policy file, or the critic asked of a folder with only a policy file.
     """
     folder = Path(folder)
     if not (folder / run.CONFIG_FILE).is_file():
         raise ValueError(f"{folder} holds no run ({run.CONFIG_FILE} is missing)")
     config = runfolder.read_config(folder)
-    if config.network.kind != "attention":
-        raise ValueError(f"{folder} trained network.kind={config.network.kind!r}, which has no attention")
+    network = choose_network(config.network, network, folder)
     if config.sweep:
         raise ValueError(f"{folder} is a sweep; attention is read from runs of one grid point (its seeds)")
     source = policy.choose(folder)
+    if source.policy is not None and network != "actor":
+        raise ValueError(
+            f"{folder} holds a policy file ({policy.FILE}) and no checkpoint: the file holds only the actor, so "
+            f"the {network}'s attention needs the run's checkpoints"
+        )
     trainer = train.make_train(config)
     if source.policy is not None:
         policy.check_matches(source.policy, trainer, folder / policy.FILE)
-    return trainer, source
+    return trainer, source, network
+
+
+def choose_network(config: networks.NetworkConfig, network: str | None, folder: Path) -> str:
+    """The half (``"actor"`` or ``"critic"``) whose attention is read from the run in ``folder``: ``network``, or
+    for None the actor if it has attention, else the critic.
+
+    Raises:
+      ValueError: ``config`` has no attention, or ``network`` names a half without it.
+    """
+    halves = config.attention_halves()
+    if not halves:
+        raise ValueError(f"{folder} trained network.kind={config.kind!r}, which has no attention")
+    if network is None:
+        return halves[0]
+    if network not in halves:
+        raise ValueError(
+            f"{folder} trained network.kind={config.kind!r}, whose {network} has no attention; pass --network "
+            f"{' or '.join(halves)}"
+        )
+    return network
 
 
 def load_inputs(
@@ -132,26 +163,38 @@ def attention_record(
     inputs: list[tuple[jax.Array, jax.Array]],
     epoch: int,
     about: str,
+    network: str = "actor",
 ) -> dict[str, Any]:
-    """The actor's attention weights of every seed, averaged over its inputs (``load_inputs``).
+    """The attention weights of every seed's ``network`` (``"actor"`` or ``"critic"``), averaged over its inputs
+    (``load_inputs``); the critic's action is the online actor's deterministic action.
 
     Returns:
       A JSON-able dict: ``weights`` ``[seeds][blocks][heads][state tokens][goal tokens]``
-      (each row sums to 1 over the goal tokens), the token names and where the inputs came from.
+      (each row sums to 1 over the goal tokens), the half (``network``), the token names and where the inputs
+      came from.
+
+    Raises:
+      ValueError: ``network`` has no attention.
     """
     config = trainer.config
+    nets = trainer.networks
     weights = []
     for r, (obs, goal) in enumerate(inputs):
         agent = jax.tree.map(lambda x: x[r], agents)
         normalized = trainer.agent.normalize(agent, obs, goal)
-        w = networks.attention_weights(trainer.networks.actor, agent.online.actor, *normalized)
+        if network == "critic":
+            normalized = (*normalized, nets.actor.apply(agent.online.actor, *normalized))
+        w = networks.attention_weights(getattr(nets, network), getattr(agent.online, network), *normalized)
         weights.append(np.asarray(jnp.mean(w, axis=1), np.float64).round(6).tolist())
+    if network == "critic":
+        about += "; the critic's action: the online actor's deterministic action"
     return {
         "env": config.env,
         "epoch": epoch,
         "seeds": config.num_runs,
         "observations_per_seed": int(inputs[0][0].shape[0]),
         "inputs": about,
+        "network": network,
         "state_tokens": [t.name for t in trainer.env.obs_tokens],
         "goal_tokens": networks.goal_token_names(config.network, trainer.env.goal_size),
         "weights": weights,
@@ -159,7 +202,11 @@ def attention_record(
 
 
 def plot_attention(record: dict[str, Any], path: Path, title: str) -> Path:
-    """Draws the seed-mean weights of ``record``: one heat map (state x goal tokens) per block and head."""
+    """Draws the seed-mean weights of ``record``: one heat map (state x goal tokens) per block and head.
+
+    A record without ``network`` (written before the key existed, when only the actor's attention was read) is
+    the actor's.
+    """
     w = np.asarray(record["weights"], np.float64).mean(axis=0)  # [blocks, heads, S, G]
     blocks, heads, s, g = w.shape
     fig, axes = plt.subplots(
@@ -182,7 +229,7 @@ def plot_attention(record: dict[str, Any], path: Path, title: str) -> Path:
             ax.set_title(f"block {b}, head {h}", fontsize=8)
     fig.colorbar(image, ax=axes, fraction=0.02)
     fig.suptitle(
-        f"{title}: actor attention at epoch {record['epoch']}\n"
+        f"{title}: {record.get('network', 'actor')} attention at epoch {record['epoch']}\n"
         f"mean over {record['seeds']} seeds x {record['observations_per_seed']} replay observations",
         fontsize=8,
     )
@@ -195,7 +242,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command; returns 0, or 2 (one line on stderr) for a folder it cannot read."""
     p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
     p.add_argument("run", metavar="RUN",
-                   help=f"run folder of an E2/E3 (attention) run, with checkpoints or a policy file ({policy.FILE})")
+                   help=f"run folder of a run with attention (E2/E3, or a split network.kind), with checkpoints or "
+                        f"a policy file ({policy.FILE})")
+    p.add_argument("--network", choices=networks.HALVES,
+                   help="whose attention: the actor's or the critic's (default: the actor if it has attention, "
+                        "else the critic; the critic's needs checkpoints)")
     p.add_argument("--out", help=f"the JSON to write (default: RUN/{FILE})")
     p.add_argument("--png", help="the figure to write (default: the JSON's path with .png)")
     p.add_argument("--episodes", type=int, default=16,
@@ -205,9 +256,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-        trainer, source = restore(Path(args.run))
+        trainer, source, network = restore(Path(args.run), args.network)
         agents, inputs, about = load_inputs(trainer, source, args.episodes)
-        record = attention_record(trainer, agents, inputs, source.epoch, about)
+        record = attention_record(trainer, agents, inputs, source.epoch, about, network)
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from phes_jax import config as cfg
+from phes_jax import networks
 from phes_jax.report import SUCCESS, markdown_table
 
 PROG = "experiments.docs"
@@ -380,11 +381,16 @@ def replay_costs(ctx: Context) -> str:
 
 
 def network_text(network: dict[str, Any]) -> str:
-    """A network config in a few words: kind and widths."""
-    head = f"{network['layers']} x {network['hidden']}"
-    if network["kind"] == "mlp":
-        return f"mlp {head}"
-    return f"attention, embed {network['embed_dim']}, {network['heads']} heads, head {head}"
+    """A network config in a few words: kind and widths (of a split kind: each half's)."""
+    config = networks.NetworkConfig(**network)
+
+    def text(c: networks.NetworkConfig) -> str:
+        head = f"{c.layers} x {c.hidden}"
+        return f"mlp {head}" if c.kind == "mlp" else f"attention, embed {c.embed_dim}, {c.heads} heads, head {head}"
+
+    if config.kind not in networks.SPLIT_KINDS:
+        return text(config)
+    return "; ".join(f"{half} {text(config.half(half))}" for half in networks.HALVES)
 
 
 def update_ms(r: Record) -> dict[tuple[str, int, str], float]:

@@ -613,13 +613,20 @@ def attribute_docs(cls: type | None) -> dict[str, str]:
 
 
 def key_help(defaults: Mapping[str, Any]) -> list[tuple[str, Any, bool, str]]:
-    """``(key, default, traced, meaning)`` for every config key, defaults from ``defaults``."""
+    """``(key, default, traced, meaning)`` for every config key, defaults from ``defaults``; a section field that
+    ``defaults`` leaves out (``network.mlp_hidden``, which a preset of a kind without an MLP half need not set) is
+    listed with the field's default, after its section's other keys."""
     docs = {k: v for k, v in attribute_docs(Config).items()}
     for section, (static_cls, traced_cls) in SECTIONS.items():
         docs.update({f"{section}.{n}": d for n, d in attribute_docs(static_cls).items()})
         docs.update({f"{section}.{n}": d for n, d in attribute_docs(traced_cls).items()})
+    data = dict(defaults)
+    for key, value in field_defaults().items():
+        section, name = key.split(".", 1)
+        if section in data and name not in data[section]:
+            data[section] = {**data[section], name: value}
     rows = []
-    for key, value in flatten(defaults):
+    for key, value in flatten(data):
         if key == "sweep" or key.startswith("env."):
             continue
         if key == "description":

@@ -7,7 +7,8 @@ Pure functions of the agent state and a batch of states, logged by the trainer a
   goal. A critic that ignores the goal scores 0; next to it ``diag/q_state_spread``, the standard
   deviation of ``Q(s, g, a)`` over the batch, gives the scale.
 * ``diag/pi_goal_gap``: the mean ``|pi(s, g) - pi(s, g')|`` over action dimensions: the same for the actor.
-* ``diag/actor_attention_entropy``, ``diag/critic_attention_entropy`` (attention networks): the
+* ``diag/actor_attention_entropy``, ``diag/critic_attention_entropy`` (of each half with attention,
+  ``networks.has_attention``: both for ``network.kind="attention"``, one for a split kind): the
   entropy of each state token's attention over the goal tokens, over ``log(goal tokens)``: 1 is
   uniform attention, 0 attention on one goal token.
 * ``train/goal_moved`` (per training cycle): the fraction of episodes whose achieved goal ended more
@@ -40,11 +41,11 @@ def goal_use(
         "diag/q_state_spread": jnp.std(q),
         "diag/pi_goal_gap": jnp.mean(jnp.abs(action - nets.actor.apply(actor, obs_n, other))),
     }
-    if nets.config.kind == "attention":
-        for name, module, params, inputs in (
-            ("actor", nets.actor, actor, (obs_n, goal_n)),
-            ("critic", nets.critic, critic, (obs_n, goal_n, action)),
-        ):
+    for name, module, params, inputs in (
+        ("actor", nets.actor, actor, (obs_n, goal_n)),
+        ("critic", nets.critic, critic, (obs_n, goal_n, action)),
+    ):
+        if networks.has_attention(module):
             weights = networks.attention_weights(module, params, *inputs)
             out[f"diag/{name}_attention_entropy"] = attention_entropy(weights)
     return out

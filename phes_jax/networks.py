@@ -21,6 +21,10 @@ Both families take normalised inputs (see ``phes_jax.normalizer``):
   concatenated with the normalised observation and fed to the ``layers`` x
   ``hidden`` MLP head. The critic concatenates the action after the fusion, at
   the head's input.
+* ``kind="attention-critic"`` / ``"attention-actor"`` (split): one half as
+  ``"attention"`` builds it with the same fields (``hidden`` its head width),
+  the other as ``"mlp"`` builds it with width ``mlp_hidden``
+  (``NetworkConfig.half``); ``has_attention`` says which module has attention.
 
 Because there are several keys, the softmax weights depend on state and goal
 and the attended vector is not a linear map of the goal (the degenerate
@@ -40,7 +44,17 @@ import numpy as np
 
 from envs.base import Token, check_tokens, require
 
-KINDS = ("mlp", "attention")
+HALVES = ("actor", "critic")
+# each kind's (actor, critic): the kind each half is built as
+HALF_KINDS = {
+    "mlp": ("mlp", "mlp"),
+    "attention": ("attention", "attention"),
+    "attention-critic": ("mlp", "attention"),
+    "attention-actor": ("attention", "mlp"),
+}
+KINDS = tuple(HALF_KINDS)
+SPLIT_KINDS = tuple(k for k, halves in HALF_KINDS.items() if len(set(halves)) > 1)
+MLP_HIDDEN = 256  # default of NetworkConfig.mlp_hidden
 GOAL_TOKENS = ("coordinates", "coordinates+goal")
 NORMS = ("post", "pre", "none")
 POOLINGS = ("mean", "flatten", "query")
@@ -57,10 +71,15 @@ class NetworkConfig:
     """Shape-defining options of the actor and critic.
 
     Attributes:
-      kind: ``"mlp"`` (baselines concat MLP) or ``"attention"`` (cross-attention fusion).
-      hidden: width of the MLP (for ``"attention"``: of the MLP head).
+      kind: ``"mlp"`` (baselines concat MLP), ``"attention"`` (cross-attention fusion), or a split kind:
+        ``"attention-critic"`` (attention critic, MLP actor) or ``"attention-actor"`` (attention actor, MLP
+        critic), whose attention half is what ``"attention"`` builds and MLP half what ``"mlp"`` builds with
+        width ``mlp_hidden`` (``half``).
+      hidden: width of the MLP (for ``"attention"`` and the attention half of a split kind: of the MLP head).
+      mlp_hidden: width of the MLP half of a split kind (its layers: ``layers``); with ``"mlp"`` or
+        ``"attention"`` it must stay at its default (256): set ``hidden`` instead.
       layers: hidden layers of the MLP / head.
-      embed_dim: token width of the attention (``"attention"`` only).
+      embed_dim: token width of the attention (the kinds with attention only).
       heads: attention heads; must divide ``embed_dim``.
       attn_layers: cross-attention blocks (depth of the fusion).
       ff_dim: hidden width of each block's feed-forward.
@@ -88,6 +107,7 @@ class NetworkConfig:
 
     kind: str = "mlp"
     hidden: int = 256
+    mlp_hidden: int = MLP_HIDDEN
     layers: int = 3
     embed_dim: int = 64
     heads: int = 4
@@ -102,9 +122,16 @@ class NetworkConfig:
     def validate(self) -> None:
         """Raises ``envs.base.ConfigError`` (a ``ValueError``) naming the bad field."""
         require(self.kind in KINDS, "kind", f"must be one of {KINDS}, got {self.kind!r}")
-        for name in ("hidden", "layers", "embed_dim", "heads", "attn_layers", "ff_dim"):
+        for name in ("hidden", "mlp_hidden", "layers", "embed_dim", "heads", "attn_layers", "ff_dim"):
             value = getattr(self, name)
             require(isinstance(value, int) and value > 0, name, f"must be a positive int, got {value!r}")
+        require(
+            self.kind in SPLIT_KINDS or self.mlp_hidden == MLP_HIDDEN,
+            "mlp_hidden",
+            f"only a split kind {SPLIT_KINDS} has an MLP half for it to size; with kind={self.kind!r} "
+            f"mlp_hidden={self.mlp_hidden} would be ignored: set the width with hidden instead (and leave "
+            f"mlp_hidden at {MLP_HIDDEN})",
+        )
         require(
             self.embed_dim % self.heads == 0,
             "heads",
@@ -121,6 +148,23 @@ class NetworkConfig:
             "attention_impl",
             f"must be one of {ATTENTION_IMPLS}, got {self.attention_impl!r}",
         )
+
+    def attention_halves(self) -> tuple[str, ...]:
+        """The halves (of ``HALVES``: ``"actor"``, ``"critic"``) that ``kind`` builds with attention."""
+        return tuple(h for h, k in zip(HALVES, HALF_KINDS[self.kind]) if k == "attention")
+
+    def half(self, name: str) -> NetworkConfig:
+        """The config of kind ``"mlp"`` or ``"attention"`` that the actor or critic (``name``) is built from.
+
+        For ``"mlp"`` and ``"attention"`` it is this config; in a split kind the attention half's is this config
+        as kind ``"attention"`` and the MLP half's this config as kind ``"mlp"`` with ``hidden=mlp_hidden``
+        (``mlp_hidden`` back at its default in both, as those kinds require).
+        """
+        if name not in HALVES:
+            raise ValueError(f"half must be one of {HALVES}, got {name!r}")
+        kind = HALF_KINDS[self.kind][HALVES.index(name)]
+        hidden = self.mlp_hidden if self.kind in SPLIT_KINDS and kind == "mlp" else self.hidden
+        return dataclasses.replace(self, kind=kind, hidden=hidden, mlp_hidden=MLP_HIDDEN)
 
 
 def tokenwise(layer: nn.Module, x: jax.Array) -> jax.Array:
@@ -448,7 +492,7 @@ class Networks:
 def make_networks(
     config: NetworkConfig, *, obs_size: int, goal_size: int, action_size: int, obs_tokens: tuple[Token, ...]
 ) -> Networks:
-    """Builds the actor and critic of ``config.kind``.
+    """Builds the actor and critic of ``config.kind``, each from its ``config.half``.
 
     Args:
       config: network options.
@@ -465,12 +509,15 @@ def make_networks(
     names = [t.name for t in obs_tokens]
     if len(set(names)) != len(names):
         raise ValueError(f"obs_tokens names must be unique, got {names}; rename the repeated tokens")
-    if config.kind == "mlp":
-        actor: nn.Module = ConcatActor(config, action_size)
-        critic: nn.Module = ConcatCritic(config)
+    actor_config, critic_config = config.half("actor"), config.half("critic")
+    if actor_config.kind == "attention":
+        actor: nn.Module = AttentionActor(actor_config, obs_tokens, goal_size, action_size)
     else:
-        actor = AttentionActor(config, obs_tokens, goal_size, action_size)
-        critic = AttentionCritic(config, obs_tokens, goal_size)
+        actor = ConcatActor(actor_config, action_size)
+    if critic_config.kind == "attention":
+        critic: nn.Module = AttentionCritic(critic_config, obs_tokens, goal_size)
+    else:
+        critic = ConcatCritic(critic_config)
     return Networks(actor, critic, config, obs_size, goal_size, action_size)
 
 
@@ -494,11 +541,16 @@ def goal_token_names(config: NetworkConfig, goal_size: int) -> list[str]:
     return names + ["goal"] if config.goal_tokens == "coordinates+goal" else names
 
 
+def has_attention(module: nn.Module) -> bool:
+    """Whether ``module`` (``networks.actor`` or ``networks.critic``) is a cross-attention network."""
+    return isinstance(module, (AttentionActor, AttentionCritic))
+
+
 def attention_weights(module: nn.Module, params: Any, *inputs: jax.Array) -> jax.Array:
     """Attention weights of every cross-attention block of an actor or critic.
 
     Args:
-      module: ``networks.actor`` or ``networks.critic`` of an ``"attention"`` network.
+      module: ``networks.actor`` or ``networks.critic``, with attention (``has_attention``).
       params: its parameters.
       *inputs: the module's inputs (``obs_n, goal_n`` for the actor, plus ``action`` for the critic).
 
@@ -507,10 +559,13 @@ def attention_weights(module: nn.Module, params: Any, *inputs: jax.Array) -> jax
       is how state token ``i`` distributes its attention over the goal tokens.
 
     Raises:
-      ValueError: ``module`` has no attention (``kind="mlp"``).
+      ValueError: ``module`` has no attention (an MLP: ``kind="mlp"``, or the MLP half of a split kind).
     """
-    if not isinstance(module, (AttentionActor, AttentionCritic)):
-        raise ValueError(f"{type(module).__name__} has no attention; build the networks with kind='attention'")
+    if not has_attention(module):
+        raise ValueError(
+            f"{type(module).__name__} has no attention; build the networks with kind='attention', or with "
+            "'attention-actor' / 'attention-critic' for attention in the actor / critic alone"
+        )
     _, state = module.apply(params, *inputs, mutable=["intermediates"])
     fusion = state["intermediates"]["fusion"]
     return jnp.stack([fusion[f"block_{i}"]["attention_weights"][0] for i in range(module.config.attn_layers)])
@@ -536,7 +591,11 @@ def size_matched(
         alone (head width 8) is already larger than ``reference``.
     """
     if config.kind != "attention":
-        raise ValueError(f"size_matched: config.kind must be 'attention', got {config.kind!r}")
+        raise ValueError(
+            f"size_matched: config.kind must be 'attention', got {config.kind!r}; for a split kind "
+            f"{SPLIT_KINDS}, size-match the kind='attention' config, then set kind (its attention half keeps that "
+            "head width)"
+        )
     sizes = dict(obs_size=obs_size, goal_size=goal_size, action_size=action_size, obs_tokens=obs_tokens)
 
     def count(cfg: NetworkConfig) -> int:

@@ -394,6 +394,29 @@ def test_trainer_evaluates_on_training_and_heldout_goals():
 # ---------------------------------------------------------------- attention inputs
 
 
+def test_the_driver_reads_the_attention_of_every_run_with_attention_in_either_half(tmp_path, monkeypatch):
+    critic = {"exp": "E0", "set": {"network.kind": "attention-critic"}, "tasks": {"PointReach": {}}}
+    grid = point_grid(**{"E0-critic": critic})
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    plotted = []
+
+    def fake_run(command, **kwargs):
+        """A phes_jax.run that logs every epoch; the policy file and attention plot commands only recorded."""
+        if command[2] == "phes_jax.run":
+            out = Path(command[command.index("--out") + 1])
+            write_results(next(j for j in ablation.jobs(grid) if j.folder(runs_dir) == out), out)
+            (out / "metrics.csv").write_text("")
+        elif command[2] == "experiments.attention_plot":
+            plotted.append(Path(command[3]).name)  # the run folder
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(ablation.subprocess, "run", fake_run)
+    for job in ablation.jobs(grid):
+        outcome = ablation.execute(job, runs_dir, results_dir, resume=False, transfer=None)
+        assert outcome.finished and outcome.status == 0, job.label
+    assert sorted(plotted) == ["E0-critic", "E2"]
+
+
 def test_recent_inputs_are_the_last_stored_episodes_across_the_ring_end():
     storage = storage_lib.init(capacity_episodes=4, episode_length=2, obs_size=1, goal_size=1, action_size=1)
     for i in range(5):  # the fifth episode overwrites slot 0

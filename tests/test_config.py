@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from phes_jax import config as cfg
-from phes_jax import train
+from phes_jax import networks, train
 
 
 def small(**overrides):
@@ -25,9 +25,11 @@ def test_every_preset_is_valid_and_round_trips(name):
         data = cfg.merge(cfg.load_preset("E0"), data)
     config = cfg.from_dict(data)
     assert cfg.from_dict(json.loads(cfg.dumps(config))) == config
-    # a preset sets every key explicitly, so editing a class default cannot change an experiment
+    # a preset sets every key explicitly, so editing a class default cannot change an experiment; but for
+    # network.mlp_hidden, which only a split network.kind uses (any other kind must hold its default)
     if name != cfg.CPU_PRESET:
-        assert {k for k, _ in cfg.flatten(data)} >= cfg.STATIC_KEYS | cfg.TRACED_KEYS
+        unused = set() if config.network.kind in networks.SPLIT_KINDS else {"network.mlp_hidden"}
+        assert {k for k, _ in cfg.flatten(data)} >= (cfg.STATIC_KEYS | cfg.TRACED_KEYS) - unused
 
 
 def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_task(monkeypatch):

@@ -42,11 +42,28 @@ def test_networks_that_ignore_the_goal_score_zero_and_others_do_not():
     assert float(unseen["diag/q_state_spread"]) > 0.0
 
 
-def test_attention_networks_report_an_entropy_between_zero_and_one():
-    nets, agent, state = _agent("attention")
-    out = diagnostics.goal_use(nets, agent, state, *_batch())
-    for name in ("actor", "critic"):
-        assert 0.0 < float(out[f"diag/{name}_attention_entropy"]) <= 1.0
+@pytest.mark.parametrize(
+    "kind, halves",
+    [
+        ("mlp", ()),
+        ("attention", ("actor", "critic")),
+        ("attention-critic", ("critic",)),
+        ("attention-actor", ("actor",)),
+    ],
+)
+def test_the_attention_entropy_is_reported_for_exactly_the_halves_with_attention(kind, halves):
+    """Between 0 and 1, and of that half's own weights (on the test states, the critic's at ``pi(s, g)``)."""
+    nets, agent, state = _agent(kind)
+    obs, goal = _batch()
+    out = diagnostics.goal_use(nets, agent, state, obs, goal)
+    assert {k for k in out if "attention" in k} == {f"diag/{name}_attention_entropy" for name in halves}
+    obs_n, goal_n = agent.normalize(state, obs, goal)
+    action = nets.actor.apply(state.online.actor, obs_n, goal_n)
+    inputs = {"actor": (obs_n, goal_n), "critic": (obs_n, goal_n, action)}
+    for name in halves:
+        weights = networks.attention_weights(getattr(nets, name), getattr(state.online, name), *inputs[name])
+        entropy = float(out[f"diag/{name}_attention_entropy"])
+        assert 0.0 < entropy <= 1.0 and entropy == pytest.approx(float(diagnostics.attention_entropy(weights)))
 
 
 def test_attention_entropy_is_one_for_uniform_and_zero_for_one_hot_weights():

@@ -5,6 +5,7 @@ committed result files (``experiments.docs``), and each README command is run
 with ``--help``, ``--dry-run`` or ``make -n``.
 """
 
+import dataclasses
 import json
 import re
 import runpy
@@ -20,6 +21,7 @@ import pytest
 
 from experiments import ablation, cpu_schedule, docs, report
 from phes_jax import report as run_report
+from phes_jax.networks import NetworkConfig
 from test_ablation import fabricate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -222,6 +224,14 @@ def test_an_evaluation_of_45_in_50_episodes_reaches_90_percent_despite_float32_r
     assert row["wall_to_target_s"] == pytest.approx(25.0)  # 20 s of training and the 5 s before the first epoch
     missed = cpu_schedule.with_target({"target": 0.95, "wall_s": 35.0, "curve": curve})
     assert (missed["reached"], missed["wall_to_target_s"], missed["epoch"]) == (False, None, 3)
+
+
+def test_a_network_is_described_by_its_widths_and_a_split_one_half_by_half():
+    assert docs.network_text(dataclasses.asdict(NetworkConfig())) == "mlp 3 x 256"
+    split = dataclasses.asdict(NetworkConfig(kind="attention-critic", hidden=208, mlp_hidden=128))
+    assert docs.network_text(split) == "actor mlp 3 x 128; critic attention, embed 64, 4 heads, head 3 x 208"
+    split["kind"] = "attention-actor"
+    assert docs.network_text(split) == "actor attention, embed 64, 4 heads, head 3 x 208; critic mlp 3 x 128"
 
 
 def test_markdown_table():

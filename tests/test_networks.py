@@ -19,6 +19,8 @@ POINT = dict(obs_size=4, goal_size=2, action_size=2, obs_tokens=PointReach.obs_t
 LAYOUTS = {"fetch": FETCH, "reach": REACH, "point": POINT}
 SIZE_KEYS = ("obs_size", "goal_size", "action_size")
 SMALL_ATTENTION = N.NetworkConfig(kind="attention", hidden=32, layers=2, embed_dim=16, heads=4, ff_dim=32)
+# the split kinds' (actor, critic) halves, written out
+SPLIT = {"attention-critic": ("mlp", "attention"), "attention-actor": ("attention", "mlp")}
 
 
 @functools.lru_cache(maxsize=None)
@@ -63,6 +65,7 @@ def _inputs(sizes, batch=3, seed=1, scale=1.0):
         ("kind", "transformer"),
         ("heads", 3),
         ("hidden", 0),
+        ("mlp_hidden", 0),
         ("attn_layers", -1),
         ("goal_tokens", "pairs"),
         ("attention_impl", "flash"),
@@ -74,6 +77,22 @@ def test_config_errors_name_the_field(field, value):
     config = dataclasses.replace(N.NetworkConfig(kind="attention"), **{field: value})
     with pytest.raises(ValueError, match=field):
         N.make_networks(config, **FETCH)
+
+
+@pytest.mark.parametrize("kind", ["mlp", "attention"])
+def test_mlp_hidden_with_a_kind_without_an_mlp_half_is_an_error_that_says_to_set_hidden(kind):
+    with pytest.raises(ValueError, match=r"'mlp_hidden'.*kind='" + kind + r"' mlp_hidden=128 would be ignored: set the "
+                       "width with hidden instead"):
+        N.make_networks(N.NetworkConfig(kind=kind, mlp_hidden=128), **FETCH)
+    N.NetworkConfig(kind=kind).validate()
+
+
+@pytest.mark.parametrize("kind", SPLIT)
+@pytest.mark.parametrize("value", [0, -8, 1.5])
+def test_a_split_kinds_mlp_hidden_must_be_a_positive_int(kind, value):
+    with pytest.raises(ValueError, match=r"'mlp_hidden': must be a positive int"):
+        N.NetworkConfig(kind=kind, mlp_hidden=value).validate()
+    N.NetworkConfig(kind=kind, mlp_hidden=128).validate()
 
 
 @pytest.mark.parametrize(
@@ -105,9 +124,14 @@ DESIGNS = {
 }
 
 
+SPLITS = {kind: dataclasses.replace(SMALL_ATTENTION, kind=kind, mlp_hidden=48) for kind in SPLIT}
+
+
 @pytest.mark.parametrize("layout", ["fetch", "reach", "point"])
 @pytest.mark.parametrize(
-    "config", [N.NetworkConfig(), SMALL_ATTENTION, *DESIGNS.values()], ids=["mlp", "attention", *DESIGNS]
+    "config",
+    [N.NetworkConfig(), SMALL_ATTENTION, *DESIGNS.values(), *SPLITS.values()],
+    ids=["mlp", "attention", *DESIGNS, *SPLITS],
 )
 def test_shapes(config, layout):
     sizes = LAYOUTS[layout]
@@ -151,6 +175,38 @@ def test_mlp_is_the_baselines_network():
         x = x @ layer["kernel"] + layer["bias"]
         x = np.maximum(x, 0) if i < 3 else np.tanh(x)
     np.testing.assert_allclose(nets.actor.apply(actor_p, obs, goal), x, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", SPLIT)
+def test_a_split_kind_builds_the_attention_half_of_attention_and_the_mlp_half_of_mlp(kind):
+    """Each half is the module, parameter shapes and function (on the reference's parameters) that
+    ``"attention"`` or ``"mlp"`` builds from the same fields (``"mlp"``: width ``mlp_hidden``, 48, not the head
+    width 32); the MLP half's parameter count is also the hand count."""
+    nets = N.make_networks(SPLITS[kind], **FETCH)
+    shapes = jax.eval_shape(lambda rng: N.init_params(nets, rng), jax.random.key(0))
+    references = {"attention": SMALL_ATTENTION, "mlp": dataclasses.replace(SMALL_ATTENTION, kind="mlp", hidden=48)}
+    dense = lambda n_in, n_out: (n_in + 1) * n_out  # noqa: E731
+    mlp_counts = {
+        "actor": dense(28, 48) + dense(48, 48) + dense(48, 4),
+        "critic": dense(32, 48) + dense(48, 48) + dense(48, 1),
+    }
+    inputs = _inputs(FETCH, scale=2.0)
+    assert SPLITS[kind].attention_halves() == tuple(h for h, k in zip(N.HALVES, SPLIT[kind]) if k == "attention")
+    for i, (half, half_kind) in enumerate(zip(N.HALVES, SPLIT[kind])):
+        ref_nets, ref_params = _build(references[half_kind])
+        module, ref = getattr(nets, half), getattr(ref_nets, half)
+        assert module == ref and N.has_attention(module) == (half_kind == "attention"), half
+        assert jax.tree.map(jnp.shape, shapes[i]) == jax.tree.map(jnp.shape, ref_params[i])
+        assert N.param_count(shapes[i]) == N.param_count(ref_params[i])
+        if half_kind == "mlp":
+            assert N.param_count(shapes[i]) == mlp_counts[half]
+        args = inputs[: 2 + i]  # the critic also takes the action
+        out = jax.jit(module.apply)(ref_params[i], *args)  # compiled from the split's own module
+        np.testing.assert_array_equal(out, _jit(ref)(ref_params[i], *args))
+        assert float(jnp.std(out)) > 1e-3
+    mlp = SPLIT[kind].index("mlp")
+    with pytest.raises(ValueError, match="has no attention"):
+        N.attention_weights(getattr(nets, N.HALVES[mlp]), shapes[mlp], *inputs[: 2 + mlp])
 
 
 def test_size_matched_attention_has_the_mlp_parameter_count():

@@ -250,8 +250,28 @@ def test_the_driver_writes_the_policy_file_of_a_done_pair_from_its_checkpoint(tm
     assert "phes_jax.policy" not in capsys.readouterr().out
 
 
+def test_the_attention_plot_reads_the_half_with_attention_and_refuses_one_without(tmp_path, capsys):
+    """By default the actor where it has attention, else the critic; a half without attention is an error naming
+    the one with it, before anything is read or compiled."""
+    config = tiny("PointReach")
+    for kind, default in (("attention", "actor"), ("attention-critic", "critic"), ("attention-actor", "actor")):
+        network = cfg.from_dict(cfg.set_key(cfg.to_dict(config), "network.kind", kind)).network
+        assert attention_plot.choose_network(network, None, tmp_path) == default
+        for half in network.attention_halves():
+            assert attention_plot.choose_network(network, half, tmp_path) == half
+    for kind, asked, message in (
+        ("mlp", [], r"network\.kind='mlp', which has no attention"),
+        ("attention-critic", ["--network", "actor"], r"whose actor has no attention; pass --network critic$"),
+        ("attention-actor", ["--network", "critic"], r"whose critic has no attention; pass --network actor$"),
+    ):
+        folder = tmp_path / kind
+        write_run(folder, cfg.from_dict(cfg.set_key(cfg.to_dict(config), "network.kind", kind)))
+        assert re.search(message, error(capsys, attention_plot.main, [str(folder), *asked], attention_plot.PROG))
+        assert not (folder / attention_plot.FILE).exists()
+
+
 @pytest.mark.slow
-def test_attention_weights_of_a_folder_holding_only_the_policy_file(tmp_path):
+def test_attention_weights_of_a_folder_holding_only_the_policy_file(tmp_path, capsys):
     """Without a replay, the inputs are deterministic episodes of each seed's policy; the weights are its actor's
     on them."""
     data = cfg.to_dict(tiny("PointReach", seeds=2))
@@ -274,6 +294,20 @@ def test_attention_weights_of_a_folder_holding_only_the_policy_file(tmp_path):
         want = networks.attention_weights(trainer.networks.actor, agent.online.actor, *trainer.agent.normalize(agent, obs, goal))
         np.testing.assert_allclose(record["weights"][r], np.asarray(jnp.mean(want, axis=1)), atol=2e-6)
     assert not np.allclose(record["weights"][0], record["weights"][1])
+
+    # the critic's weights are its own (at the actor's actions), and a policy file, holding no critic, has none
+    critic = attention_plot.attention_record(trainer, agents, inputs, EPOCH, "played", "critic")
+    assert critic["network"] == "critic" and record["network"] == "actor"
+    for r, (obs, goal) in enumerate(inputs):
+        agent = jax.tree.map(lambda x: x[r], agents)
+        normalized = trainer.agent.normalize(agent, obs, goal)
+        action = trainer.networks.actor.apply(agent.online.actor, *normalized)
+        want = networks.attention_weights(trainer.networks.critic, agent.online.critic, *normalized, action)
+        np.testing.assert_allclose(critic["weights"][r], np.asarray(jnp.mean(want, axis=1)), atol=2e-6)
+    assert not np.allclose(critic["weights"], record["weights"], atol=1e-3)
+    message = r"holds a policy file \(policy\.msgpack\) and no checkpoint: .* the critic's attention needs the run's"
+    refused = error(capsys, attention_plot.main, [str(folder), "--network", "critic"], attention_plot.PROG)
+    assert re.search(message, refused)
 
 
 def test_the_paired_float16_comparison_reads_the_difference_from_the_discordant_episodes():
