@@ -35,8 +35,10 @@ gymnasium-robotics envs (``phes_jax.evaluate``, ``--transfer-episodes`` per seed
 with ``--original-python``, the side environment of ``make reference-venv``) and
 its ``transfer.json`` lands beside the rest; so is a generalization control (one
 whose settings include ``env.goal_box``), in both goal regions, the box and the
-rest of the range, each with ``--transfer-episodes`` per seed (``transfers``).
-A done pair that lacks a ``transfer.json`` gets it from its run folder.
+rest of the range, each with ``--transfer-episodes`` per seed (``transfers``);
+in a grid with ``"play_controls": true`` every control is played too. A done
+pair that lacks a ``transfer.json`` gets it from its run folder's checkpoint, or
+where that is gone from the policy file in its results.
 ``--no-transfer`` leaves the transfer out (the report then lists it as not
 run).
 
@@ -110,7 +112,7 @@ ENVS_PER_WORKER = 2
 BATCH_PER_WORKER = 256
 TEST_EPISODES_PER_WORKER = 20
 CAPACITY_PER_WORKER = 1_000_000
-GRID_KEYS = {"description", "seeds", "seed_runs", "experiments", "tasks", "controls", "order"}
+GRID_KEYS = {"description", "seeds", "seed_runs", "experiments", "tasks", "controls", "order", "play_controls"}
 ORDER_KEYS = {"tasks", "experiments"}
 # where an estimate and the measured minutes disagree by more than this share, the driver says so
 ESTIMATE_TOLERANCE = 0.2
@@ -185,6 +187,8 @@ class Grid:
       seed_runs: one ``phes_jax.run`` per seed (seed ``s`` in ``NAME/seed<s>``, run in the order seed 0 of every
         experiment, then seed 1, ...) instead of the seeds vmapped in one (on a CPU, vmapped seeds cost as much
         as separate runs, and separate ones keep a partial grid balanced).
+      play_controls: every control is played on the original envs too, not only the main experiments and the
+        generalization controls (``transfers``).
     """
 
     seeds: int
@@ -194,6 +198,7 @@ class Grid:
     description: str = ""
     order: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
     seed_runs: bool = False
+    play_controls: bool = False
 
     @property
     def task_names(self) -> list[str]:
@@ -213,6 +218,7 @@ class Job:
       seeds: seeds vmapped in the run.
       settings: ``(config key, value)`` pairs, applied in order with ``--set``.
       seed: the one seed of a grid with ``seed_runs`` (``seeds`` is then 1), or None: seeds 0 to ``seeds - 1``.
+      played: the grid plays this control on the original envs (``Grid.play_controls``).
     """
 
     task: str
@@ -222,6 +228,7 @@ class Job:
     seeds: int
     settings: tuple[tuple[str, Any], ...]
     seed: int | None = None
+    played: bool = False
 
     @property
     def argv(self) -> list[str]:
@@ -273,6 +280,9 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
     seed_runs = data.get("seed_runs", False)
     if not isinstance(seed_runs, bool):
         raise cfg.ConfigError(f"grid: 'seed_runs' must be true or false, got {seed_runs!r}")
+    play_controls = data.get("play_controls", False)
+    if not isinstance(play_controls, bool):
+        raise cfg.ConfigError(f"grid: 'play_controls' must be true or false, got {play_controls!r}")
     experiments = _names(data.get("experiments"), "grid: 'experiments'")
     for exp in experiments:
         cfg.load_preset(exp)
@@ -328,6 +338,7 @@ def parse_grid(data: Mapping[str, Any]) -> Grid:
         description=str(data.get("description", "")),
         order=_order(data.get("order", {}), list(tasks), experiments),
         seed_runs=seed_runs,
+        play_controls=play_controls,
     )
 
 
@@ -391,7 +402,8 @@ def jobs(grid: Grid) -> list[Job]:
             extra = dict(control.settings).get(task)
             if extra is not None:
                 base = settings if control.task_settings else ()
-                out += [Job(task, control.name, control.exp, CONTROL, n, base + extra, seed) for n, seed in seeds]
+                out += [Job(task, control.name, control.exp, CONTROL, n, base + extra, seed, grid.play_controls)
+                        for n, seed in seeds]
     return out
 
 
@@ -504,9 +516,10 @@ def generalizes(job: Job) -> bool:
 
 
 def transfers(job: Job) -> bool:
-    """Whether the job's policies are played on the original envs: main experiments and generalization controls
-    (``generalizes``; played in both goal regions) on Fetch tasks."""
-    return job.task in FETCH_TASKS and (job.group == MAIN or generalizes(job))
+    """Whether the job's policies are played on the original envs: main experiments, generalization controls
+    (``generalizes``; played in both goal regions) and the controls of a grid that plays them (``Job.played``), on
+    Fetch tasks."""
+    return job.task in FETCH_TASKS and (job.group == MAIN or generalizes(job) or job.played)
 
 
 def transfer_reserve(job: Job) -> float:
@@ -514,10 +527,11 @@ def transfer_reserve(job: Job) -> float:
     return TRANSFER_RESERVE_S * (2 if generalizes(job) else 1) if transfers(job) else 0.0
 
 
-def play_transfer(job: Job, runs_dir: Path, results_dir: Path, transfer: Transfer, python: str) -> int:
-    """``phes_jax.evaluate`` of the job's run folder, written to its results folder; returns its exit status."""
+def play_transfer(job: Job, source: Path, results_dir: Path, transfer: Transfer, python: str) -> int:
+    """``phes_jax.evaluate`` of the job's folder under ``source`` (the runs directory, or the results directory
+    whose policy file it then plays), written to its results folder; returns its exit status."""
     command = [
-        python, "-m", "phes_jax.evaluate", str(job.folder(runs_dir)), "--out", str(job.folder(results_dir) / TRANSFER_FILE),
+        python, "-m", "phes_jax.evaluate", str(job.folder(source)), "--out", str(job.folder(results_dir) / TRANSFER_FILE),
         "--original-python", transfer.python, "--episodes", str(transfer.episodes),
     ]  # fmt: skip
     print(f"{PROG}: {job.task} {job.label}: {shlex.join(command)}", flush=True)
@@ -957,9 +971,11 @@ def _run(argv: Sequence[str] | None) -> int:
             if not (job.folder(results_dir) / TRANSFER_FILE).is_file():
                 if (job.folder(runs_dir) / runfolder.CHECKPOINTS).is_dir():
                     status = play_transfer(job, runs_dir, results_dir, transfer, sys.executable)
+                elif (job.folder(results_dir) / POLICY_FILE).is_file():
+                    status = play_transfer(job, results_dir, results_dir, transfer, sys.executable)
                 else:
-                    failed.append(f"{job.task} {job.label} (no {TRANSFER_FILE}, and no run folder to play it from: "
-                                  "delete its results to rerun the pair)")
+                    failed.append(f"{job.task} {job.label} (no {TRANSFER_FILE}, and neither a run folder nor a "
+                                  f"{POLICY_FILE} to play it from: delete its results to rerun the pair)")
         if status != 0:
             failed.append(f"{job.task} {job.label} (exit status {status})")
     if failed:

@@ -16,6 +16,13 @@ docs/ABLATION.md ("The attention-design screen") wrote down before the first run
 
 The rule's state is printed as it stands: which designs are owed which seeds,
 and the choice once every stage-2 seed is in.
+
+Not every control is a design: E0's (``exp`` E0) are references, and a control
+of a split kind (``network.kind`` in ``networks.SPLIT_KINDS``: attention in one
+half only) asks where the first design fails, so the rule does not rank it. The
+goal-use diagnostics (``phes_jax.diagnostics``: ``DIAGNOSTICS``) of every run
+that logged them are tabulated (means over the last ``SCORE_EPOCHS`` epochs) and
+drawn against epoch in ``screen_diagnostics.png``.
 """
 
 from __future__ import annotations
@@ -34,12 +41,23 @@ import numpy as np  # noqa: E402
 
 from experiments import ablation  # noqa: E402
 from experiments import report  # noqa: E402
+from phes_jax import networks  # noqa: E402
 from phes_jax.report import markdown_table  # noqa: E402
 
 PROG = "experiments.screen"
 GRID = ablation.ROOT / "experiments" / "screen_attention_cpu.json"
 SCREEN = "SCREEN.md"
 FIGURE = "screen_curves.png"
+DIAGNOSTICS_FIGURE = "screen_diagnostics.png"
+# the goal-use diagnostics (phes_jax.diagnostics) and their column names
+DIAGNOSTICS = (
+    ("diag/q_goal_gap", "Q goal gap"),
+    ("diag/q_state_spread", "Q spread"),
+    ("diag/pi_goal_gap", "actor goal gap"),
+    ("train/goal_moved", "block moved"),
+    ("diag/actor_attention_entropy", "actor entropy"),
+    ("diag/critic_attention_entropy", "critic entropy"),
+)
 SCORE_EPOCHS = 10
 STAGE2 = 3
 STAGE2_SEEDS = (0, 1, 2)
@@ -61,6 +79,8 @@ class SeedResult:
       sps: env steps per second (median over epochs).
       wall_s: wall time of the run.
       host: the host's CPU and CPU count.
+      played: success on the original (``transfer.json``'s gymnasium section), or None where not played.
+      diagnostics: the mean over the last ``SCORE_EPOCHS`` epochs of each ``DIAGNOSTICS`` key the run logged.
     """
 
     score: float
@@ -71,6 +91,8 @@ class SeedResult:
     sps: float
     wall_s: float
     host: str
+    played: float | None = None
+    diagnostics: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def first_epoch(epochs: np.ndarray, values: np.ndarray, level: float) -> int | None:
@@ -79,9 +101,17 @@ def first_epoch(epochs: np.ndarray, values: np.ndarray, level: float) -> int | N
     return int(epochs[hits[0]]) if hits.size else None
 
 
-def seed_result(epochs: np.ndarray, values: np.ndarray, summary: dict) -> SeedResult:
-    """A seed's ``SeedResult`` from its eval-success curve (``values [E]`` at ``epochs [E]``) and summary."""
+def seed_result(
+    epochs: np.ndarray,
+    values: np.ndarray,
+    summary: dict,
+    transfer: dict | None = None,
+    diagnostics: dict[str, float] | None = None,
+) -> SeedResult:
+    """A seed's ``SeedResult`` from its eval-success curve (``values [E]`` at ``epochs [E]``), summary, transfer
+    record (None: not played) and diagnostics."""
     host = summary.get("host") or {}
+    played = (transfer or {}).get("gymnasium", {}).get("mean")
     return SeedResult(
         score=float(np.mean(values[-SCORE_EPOCHS:])),
         first_learns=first_epoch(epochs, values, LEARNS),
@@ -91,6 +121,8 @@ def seed_result(epochs: np.ndarray, values: np.ndarray, summary: dict) -> SeedRe
         sps=float(summary.get("sps_median", float("nan"))),
         wall_s=float(summary.get("wall_time_s", float("nan"))),
         host=f"{host.get('cpu', '-')}, {host.get('cpus', '-')} CPUs",
+        played=None if played is None else float(played),
+        diagnostics=dict(diagnostics or {}),
     )
 
 
@@ -161,8 +193,20 @@ def load(results_dir: Path, task: str) -> tuple[dict[str, dict[int, SeedResult]]
         epochs, _, values = r.curve(SUCCESS)
         seeds = sorted(r.seed_summaries or {0: r.summary})
         summaries = r.seed_summaries or {0: r.summary}
-        results[name] = {s: seed_result(epochs, values[:, i], summaries[s]) for i, s in enumerate(seeds)}
+        transfers = r.seed_transfers or {0: r.transfer}
+        logged = {key: r.curve(key)[2][-SCORE_EPOCHS:] for key, _ in DIAGNOSTICS if r.has(key)}
+        results[name] = {
+            s: seed_result(epochs, values[:, i], summaries[s], transfers.get(s),
+                           {key: float(np.mean(v[:, i])) for key, v in logged.items()})
+            for i, s in enumerate(seeds)
+        }  # fmt: skip
     return results, runs
+
+
+def is_split(control: ablation.Control) -> bool:
+    """Whether a control's network is of a split kind (attention in one half only): not a design."""
+    pairs = [pair for _, settings in control.settings for pair in settings]
+    return any(key == "network.kind" and value in networks.SPLIT_KINDS for key, value in pairs)
 
 
 def plot(runs: dict[str, report.Run], references: Sequence[str], path: Path) -> None:
@@ -186,11 +230,36 @@ def plot(runs: dict[str, report.Run], references: Sequence[str], path: Path) -> 
     plt.close(fig)
 
 
+def plot_diagnostics(runs: dict[str, report.Run], references: Sequence[str], path: Path) -> None:
+    """Every ``DIAGNOSTICS`` key against epoch, one panel each, one line per run and seed that logged it (E0's
+    references in black)."""
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
+    for ax, (key, title) in zip(axes.flat, DIAGNOSTICS):
+        for name, r in sorted(runs.items()):
+            if not r.has(key):
+                continue
+            epochs, _, values = r.curve(key)
+            style = dict(color="black", lw=2) if name in references else dict(lw=1)
+            for i in range(values.shape[1]):
+                ax.plot(epochs, values[:, i], label=name if i == 0 else None, **style)
+        ax.set_title(f"{title} ({key})", fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("epoch")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, ncol=6, loc="lower center")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def build(results_dir: Path, grid: ablation.Grid) -> str:
-    """Writes ``SCREEN.md`` (and the figure, once a run is in) into ``results_dir``; returns the text."""
+    """Writes ``SCREEN.md`` (and the figures, once a run is in) into ``results_dir``; returns the text."""
     (task, _), = grid.tasks
-    designs = [c.name for c in grid.controls if c.exp != report.REFERENCE]
+    designs = [c.name for c in grid.controls if c.exp != report.REFERENCE and not is_split(c)]
+    splits = [c.name for c in grid.controls if is_split(c)]
     references = [report.REFERENCE, *(c.name for c in grid.controls if c.exp == report.REFERENCE)]
+    role = {**{n: "reference" for n in references}, **{n: "design" for n in designs}, **{n: "split" for n in splits}}
     results, runs = load(results_dir, task) if results_dir.is_dir() else ({}, {})
     decision = decide(designs, results)
     lines = [
@@ -203,23 +272,44 @@ def build(results_dir: Path, grid: ablation.Grid) -> str:
         f"Grid: {grid.description}",
         "",
     ]
-    rows = []
-    for name in [*references, *designs]:
+    rows, diag_rows = [], []
+    for name in [*references, *designs, *splits]:
         params = runs[name].summary.get("params", {}).get("total") if name in runs else None
         for seed, r in sorted(results.get(name, {}).items()):
             rows.append([
-                name, str(seed), "-" if params is None else f"{params:,}", f"{r.score:.3f}", f"{r.final:.2f}",
-                f"{r.best:.2f}", _epoch(r.first_learns), _epoch(r.first_90), f"{r.sps:,.0f}",
-                f"{r.wall_s / 60:.1f}", r.host,
+                name, role[name], str(seed), "-" if params is None else f"{params:,}", f"{r.score:.3f}",
+                f"{r.final:.2f}", f"{r.best:.2f}", _epoch(r.first_learns), _epoch(r.first_90),
+                "-" if r.played is None else f"{r.played:.2f}", f"{r.sps:,.0f}", f"{r.wall_s / 60:.1f}", r.host,
             ])  # fmt: skip
+            if r.diagnostics:
+                diag_rows.append([name, role[name], str(seed), f"{r.score:.3f}",
+                                  *(f"{r.diagnostics[k]:.3f}" if k in r.diagnostics else "-" for k, _ in DIAGNOSTICS)])
         if name not in results:
-            rows.append([name, "-", "-", "not run", "-", "-", "-", "-", "-", "-", "-"])
-    header = ["run", "seed", "parameters", "score", "final", "best", f"first epoch at {LEARNS}",
-              "first epoch at 0.9", "env steps/s", "wall min", "host"]  # fmt: skip
-    lines += [markdown_table(header, rows), ""]
+            rows.append([name, role[name], "-", "-", "not run", "-", "-", "-", "-", "-", "-", "-", "-"])
+    header = ["run", "role", "seed", "parameters", "score", "final", "best", f"first epoch at {LEARNS}",
+              "first epoch at 0.9", f"{task}-v4 played", "env steps/s", "wall min", "host"]  # fmt: skip
+    lines += [markdown_table(header, rows), "",
+              f"Roles: E0's runs are references, a design is ranked by the rule, a split run (attention in one "
+              f"half only: {', '.join(splits) or 'none'}) asks where the first design fails and is not ranked. "
+              f"{task}-v4 played: success of the final policy on the original, 100 episodes.", ""]  # fmt: skip
     if runs:
         plot(runs, references, results_dir / FIGURE)
         lines += [f"![eval success of every screen run]({FIGURE})", ""]
+    if diag_rows:
+        plot_diagnostics(runs, references, results_dir / DIAGNOSTICS_FIGURE)
+        lines += [
+            "## What the networks make of the goal",
+            "",
+            f"Means over the last {SCORE_EPOCHS} epochs of the goal-use diagnostics (docs/TRAINING.md): the "
+            "critic's |Q(s, g, a) - Q(s, g', a)| over shuffled goals beside the spread of Q, the actor's "
+            "|pi(s, g) - pi(s, g')|, the fraction of training episodes that moved the block, and the attention's "
+            "entropy over the goal tokens (1: uniform), for the runs that logged them.",
+            "",
+            markdown_table(["run", "role", "seed", "score", *(title for _, title in DIAGNOSTICS)], diag_rows),
+            "",
+            f"![the diagnostics against epoch]({DIAGNOSTICS_FIGURE})",
+            "",
+        ]
     lines.append("## The rule, as it stands")
     lines.append("")
     if not decision.stage2:

@@ -24,12 +24,13 @@ trained: a run's policy file plays exactly as its checkpoint does. That is
 about 562 KB a run for the 140k-parameter actors of FetchPush (E0: 140,036
 parameters; E2: 142,532). ``--dtype float16`` halves it (281 KB), and the actor
 then computes in float32 on parameters rounded to float16; that is not the
-default because it changes how the policies play: the CPU study's gen-E0 seeds
-0-2 on FetchPush (epoch 150, 100 episodes a seed in each goal region) played by
-up to 0.04 differently on the original FetchPush-v4 (seed 1, training region:
-0.94 from the checkpoint, 0.98 from a float16 file) and up to 0.03 on MJX (seed
-0: 0.92 against 0.89), where float32 files reproduce every one of the
-checkpoints' numbers.
+default because it changes how the policies play. Played on the same 1,000
+episodes of the original FetchPush-v4 in float32 and in float16
+(``experiments.policy_precision``, ``experiments/results/policy_precision_cpu.json``),
+four FetchPush policies changed the outcome of 3-13% of the episodes and their
+success by -0.003 to +0.013 (E0 of the attention screen: 0.935 against 0.948,
+the paired difference's 95% interval [+0.001, +0.025]), where float32 files
+reproduce every one of the checkpoints' numbers.
 
 ``export`` writes the file from a run folder's checkpoint (the last one by
 default), ``read`` reads it back; ``agent_state`` turns a policy into the part

@@ -254,7 +254,9 @@ def test_main_fetch_experiments_and_generalization_controls_are_played_on_the_or
     reach_e2 = next(j for j in ablation.jobs(grid) if (j.task, j.name) == ("FetchReach", "E2"))
     write_results(reach_e2, reach_e2.folder(results_dir))  # done before, without a transfer and its run folder
     assert ablation.main(argv) == 1
-    assert "FetchReach E2 (no transfer.json, and no run folder to play it from" in capsys.readouterr().err
+    assert "FetchReach E2 (no transfer.json, and neither a run folder nor a policy.msgpack to play it from" in (
+        capsys.readouterr().err
+    )
     plays = [c for c in commands if c[2] == "phes_jax.evaluate"]
     # FetchReach E0 and the goal-box control (evaluate plays both its regions): not PointReach, not the alpha
     # control, not the done E2 without a run folder
@@ -292,6 +294,19 @@ def test_main_fetch_experiments_and_generalization_controls_are_played_on_the_or
     (results_dir / "FetchReach" / "gen-E0" / ablation.TRANSFER_FILE).unlink(missing_ok=True)
     assert ablation.main([*argv, "--tasks", "FetchReach", "--controls", "gen-E0"]) == 0
     assert [(c[2], c[3]) for c in commands] == [("phes_jax.evaluate", str(runs_dir / "FetchReach" / "gen-E0"))]
+    # a done pair whose run folder is gone is played from the policy file in its results
+    commands.clear()
+    shutil.rmtree(runs_dir / "FetchReach" / "E2")
+    (results_dir / "FetchReach" / "E2" / ablation.TRANSFER_FILE).unlink(missing_ok=True)
+    (results_dir / "FetchReach" / "E2" / ablation.POLICY_FILE).write_bytes(b"")
+    assert ablation.main([*argv, "--tasks", "FetchReach", "--exps", "E2"]) == 0
+    assert [(c[2], c[3]) for c in commands] == [("phes_jax.evaluate", str(results_dir / "FetchReach" / "E2"))]
+    # a grid that plays its controls plays the alpha control too (still not PointReach's: not a Fetch task)
+    played = ablation.parse_grid({**json.loads(grid_file.read_text()), "play_controls": True})
+    assert [(j.task, j.name) for j in ablation.jobs(played) if ablation.transfers(j)] == [
+        ("FetchReach", n) for n in ("E0", "E2", "E1-alpha0", "gen-E0")]
+    with pytest.raises(cfg.ConfigError, match="'play_controls' must be true or false"):
+        ablation.parse_grid({**json.loads(grid_file.read_text()), "play_controls": "yes"})
     # without the side environment the grid stops before running anything, unless told to leave transfers out
     commands.clear()
     missing = [*argv[:-4], "--original-python", str(tmp_path / "nowhere")]

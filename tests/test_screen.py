@@ -13,7 +13,11 @@ from phes_jax import networks
 
 GRID = ablation.ROOT / "experiments" / "screen_attention_cpu.json"
 SCREEN = ablation.load_grid(GRID)
-DESIGNS = [j for j in ablation.jobs(SCREEN) if j.group == ablation.CONTROL and j.exp == "E2"]
+SPLIT_NAMES = {c.name for c in SCREEN.controls if screen.is_split(c)}
+DESIGNS = [
+    j for j in ablation.jobs(SCREEN) if j.group == ablation.CONTROL and j.exp == "E2" and j.name not in SPLIT_NAMES
+]
+SPLITS = [j for j in ablation.jobs(SCREEN) if j.name in SPLIT_NAMES]
 # what a design may change against E2 on the screen's schedule: the network and the learning rates
 DESIGN_KEYS = ("network.", "ddpg.actor_lr", "ddpg.critic_lr")
 
@@ -47,6 +51,34 @@ def test_each_design_is_size_matched_to_e0_and_uses_uniform_her(job):
     ours = dict(cfg.flatten(cfg.to_dict(config)))
     changed = {k for k in ours if k != "description" and ours[k] != e2.get(k)}
     assert changed and all(k.startswith(DESIGN_KEYS) for k in changed), changed
+
+
+def _half_params(network: networks.NetworkConfig) -> dict[str, int]:
+    env = envs.make("FetchPush")
+    nets = networks.make_networks(network, obs_size=env.observation_size, goal_size=env.goal_size,
+                                  action_size=env.action_size, obs_tokens=env.obs_tokens)  # fmt: skip
+    actor, critic = jax.eval_shape(lambda rng: networks.init_params(nets, rng), jax.random.key(0))
+    return {"actor": networks.param_count(actor), "critic": networks.param_count(critic)}
+
+
+def test_the_split_runs_pair_the_first_designs_attention_half_with_e0s_mlp_half_and_are_not_ranked():
+    assert {j.name for j in SPLITS} == {"attn-critic", "attn-actor"}
+    first = next(j for j in DESIGNS if j.name == "first")
+    e0 = next(j for j in ablation.jobs(SCREEN) if j.name == "E0")
+    attention, mlp = _half_params(ablation.resolve(first).network), _half_params(ablation.resolve(e0).network)
+    for job in SPLITS:
+        config = ablation.resolve(job)
+        assert config.replay.kind == "her"
+        halves = _half_params(config.network)
+        (with_attention,) = config.network.attention_halves()
+        without = "actor" if with_attention == "critic" else "critic"
+        assert job.name == f"attn-{with_attention}"
+        assert halves[with_attention] == attention[with_attention] and halves[without] == mlp[without]
+    # the rule ranks the designs only; SCREEN.md names each run's role
+    text = (ablation.RESULTS.parent / GRID.stem / screen.SCREEN).read_text()
+    for job in SPLITS:
+        assert f"| {job.name} | split |" in text
+    assert "| first | design |" in text and "| E0 | reference |" in text
 
 
 def _seed(score, first_learns=None):
