@@ -88,6 +88,7 @@ bench: install reference-venv
 	$(BIN)/python -m experiments.bench_replay --out experiments/results
 	$(BIN)/python -m experiments.bench_agent --out experiments/results
 	$(BIN)/python -m experiments.bench_train --out experiments/results
+	$(BIN)/python -m experiments.bench_render --out experiments/results --original-python $(REF_VENV)/bin/python
 
 # The E0-E3 ablation grid (experiments/ablation.json; pairs with committed results are skipped).
 # Pass a selection with ABLATION_ARGS, e.g. make ablation ABLATION_ARGS="--tasks FetchPush --exps E0,E2"
@@ -97,9 +98,19 @@ ablation: install
 
 ablation-report: docs
 
+# One frame of phes_jax.render in the original's scene (the default style and camera): the committed FetchPush E0
+# policy of the CPU study's generalization control, 8 episodes from seed 0, frame 219 = episode 4 at step 15, the
+# block pushed towards the goal. Rebuilt when the policy or the drawing code changes.
+RENDER_RUN := experiments/results/ablation_cpu/FetchPush/gen-E0/seed0
+RENDER_FIGURE := docs/render_FetchPush.png
+$(RENDER_FIGURE): $(RENDER_RUN)/policy.msgpack $(RENDER_RUN)/config.json phes_jax/render.py envs/fetch/visual.py \
+		| install reference-venv
+	$(BIN)/python -m phes_jax.render $(RENDER_RUN) --out $@ --episodes 8 --seed 0 --frame 219 \
+		--original-python $(REF_VENV)/bin/python
+
 # The ablation's REPORT.md, then every generated table of README.md and docs/, from experiments/results/
-# (tests/test_docs.py fails while one is out of date).
-docs: install
+# (tests/test_docs.py fails while one is out of date), and the rendered frame of README.md and docs/TRAINING.md.
+docs: install $(RENDER_FIGURE)
 	$(BIN)/python -m experiments.report
 	$(BIN)/python -m experiments.screen
 	$(BIN)/python -m experiments.docs

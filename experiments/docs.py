@@ -430,6 +430,22 @@ def compile_split(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("compile_split_*.json", "python -m experiments.compile_split"))
 
 
+def render_costs(ctx: Context) -> str:
+    """Milliseconds per frame of ``phes_jax.render``'s drawing and encoding, per style (``bench_render``)."""
+    rows = [
+        (r, [f"{d['host']['cpu']}, {d['host']['cpus']} CPUs", f"{d['mujoco_gl']}: {s['gl_renderer']}", s["style"],
+             "x".join(map(str, d["size"])), num(s["frames"]), num(s["draw_ms_median"], 1),
+             "-".join(num(q, 1) for q in s["draw_ms_quartiles"]), num(1e3 / s["draw_ms_median"], 1),
+             num(s["encode_ms_per_frame"], 1), d["note"] or "-"])
+        for r in ctx.records("bench_render*.json")
+        for d in [r.data]
+        for s in d["styles"]
+    ]  # fmt: skip
+    header = ["host", "OpenGL", "style", "size", "frames", "draw ms per frame (median)", "quartiles", "frames/s",
+              "H.264 encode ms per frame", "meanwhile"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("bench_render_*.json", "python -m experiments.bench_render"))
+
+
 def scaling(ctx: Context) -> str:
     """Whole-loop env steps/s on 1, 2, 4, 8 devices (``experiments.bench_scaling``)."""
     rows = [
@@ -808,6 +824,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "replay": replay_costs,
     "agent": agent_costs,
     "compile": compile_split,
+    "render": render_costs,
     "scaling": scaling,
     "free-space": free_space,
     "contact": contact_runs,

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 from pathlib import Path
 from typing import Callable
 
@@ -31,7 +30,7 @@ import mujoco
 import numpy as np
 
 import envs
-from envs.fetch import fidelity, model
+from envs.fetch import fidelity, model, visual
 from phes_jax import evaluate
 
 TASKS = {"FetchReach": "reach.xml", "FetchPush": "push.xml", "FetchSlide": "slide.xml", "FetchPickAndPlace": "pick_and_place.xml"}
@@ -44,7 +43,7 @@ def _exclude_base_floor(spec: mujoco.MjSpec) -> None:
 
 
 def _no_head(spec: mujoco.MjSpec, xml: str) -> None:
-    for j in ("robot0:head_pan_joint", "robot0:head_tilt_joint"):
+    for j in visual.FIXED_JOINTS:
         spec.delete(spec.joint(j))
 
 
@@ -75,15 +74,6 @@ VARIANTS: dict[str, Callable[[mujoco.MjSpec, str], None] | None] = {
     "original, base welded to the world": _welded,
     "original, base box, other meshes not colliding": _box_base,
 }
-
-
-def original_assets(original_python: Path) -> Path:
-    """The original's Fetch asset folder, in the side environment of ``original_python``."""
-    found = subprocess.run(
-        [str(original_python), "-c", "import gymnasium_robotics, os; print(os.path.dirname(gymnasium_robotics.__file__))"],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return Path(found.stdout.strip().splitlines()[-1]) / "envs" / "assets" / "fetch"
 
 
 def original_model(assets: Path, xml: str, change: Callable | None) -> mujoco.MjModel:
@@ -130,7 +120,7 @@ def main() -> None:
     args = p.parse_args()
     if not Path(args.original_python).is_file():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")
-    assets = original_assets(Path(args.original_python))
+    assets = visual.original_assets(Path(args.original_python))
     arrays, meta = fidelity.load_reference()
     rows: dict[str, dict[str, dict[str, float]]] = {}
     for label, change in VARIANTS.items():

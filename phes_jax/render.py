@@ -1,7 +1,8 @@
 """``python -m phes_jax.render``: a video of a trained run's deterministic policy, drawn headless.
 
     python -m phes_jax.render runs/NAME --out video.mp4 [--episodes 3] [--seed-index 0] [--point 0] \\
-        [--epoch E] [--seed 0] [--width 640] [--height 480] [--fps F] \\
+        [--epoch E] [--seed 0] [--width 640] [--height 480] [--fps F] [--style meshes] \\
+        [--original-python .venv-ref/bin/python] [--frame N] \\
         [--azimuth 132] [--elevation -14] [--distance 2.5] [--lookat 1.3,0.75,0.55]
 
 The run folder's ``config.json`` is read as ``phes_jax.run --resume`` reads it,
@@ -11,11 +12,18 @@ run is kept. A folder without checkpoints plays its policy file
 (``phes_jax.policy``, ``policy.msgpack``: the actors and normalisers alone)
 instead. The episodes are the trainer's evaluation episodes
 (``Trainer.rollout`` without exploration), played as one batch in one jitted
-``lax.scan``. Each env state is then drawn with MuJoCo from the ``MjModel`` the
-env was built from: ``qpos``, ``mocap_pos`` and ``mocap_quat`` go into an
-``MjData``, ``mj_forward`` places every body, and the MJCF's ``target0`` site
-(the original's red goal sphere) is put at the desired goal. An episode of
-``T`` steps gives ``T + 1`` frames: the reset state, then the state after each step.
+``lax.scan``. Each env state is then drawn with MuJoCo, in one of two styles:
+``meshes`` (the default) draws the original's own scene, gymnasium-robotics
+1.4.2's task MJCF with its meshes, materials and lighting (``envs.fetch.visual``:
+read from the side environment of ``--original-python``, with the physics
+model's joints), ``primitives`` the ``MjModel`` the env was built from. The
+state's ``qpos``, ``mocap_pos`` and ``mocap_quat`` go into the drawn model's
+``MjData`` (joint by joint and mocap body by mocap body, by name, checked before
+anything is compiled), ``mj_forward`` places every body, and the MJCF's
+``target0`` site (the original's red goal sphere) is put at the desired goal.
+An episode of ``T`` steps gives ``T + 1`` frames: the reset state, then the
+state after each step. An ``--out`` ending in ``.png`` gets one of the video's
+frames (``--frame``) instead of the video.
 
 ``MUJOCO_GL`` is set to ``egl`` (offscreen, no display needed) before MuJoCo is
 imported unless it is set already (``osmesa`` and ``glfw`` are the others), so
@@ -47,11 +55,14 @@ from flax import struct  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
+from envs.fetch import visual  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
-from phes_jax import ddpg, policy, run, runfolder, train  # noqa: E402
+from phes_jax import ddpg, evaluate, policy, run, runfolder, train  # noqa: E402
 
 PROG = "phes_jax.render"
 MARKER_SITE = "target0"
+STYLES = ("meshes", "primitives")  # the original's visual scene, the physics model's collision primitives
+OUTPUTS = (".mp4", ".png")  # the video, one of its frames
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +104,49 @@ class Frames:
 
 
 @dataclasses.dataclass(frozen=True)
+class Scene:
+    """What the frames draw: a MuJoCo model, and where its state comes from in the env's.
+
+    Attributes:
+      model: the drawn model.
+      mapping: its joints and mocap bodies in the env's physics model (``visual.mapping``).
+      style: one of ``STYLES``.
+    """
+
+    model: mujoco.MjModel
+    mapping: visual.Mapping
+    style: str
+
+
+def make_scene(env: envs.GoalEnv, style: str, original_python: Path) -> Scene:
+    """The scene of ``style`` for a Fetch env: ``meshes``, the original's task MJCF from the side environment of
+    ``original_python`` (``visual.build``); ``primitives``, the env's own physics model.
+
+    Raises:
+      ValueError: an unknown style; for ``meshes``, no original assets (the message says what to install) or
+        a joint or mocap body that the two models do not share (the message names it).
+    """
+    physics = env.fm.mj_model
+    if style == "primitives":
+        return Scene(physics, visual.mapping(physics, physics), style)
+    if style != "meshes":
+        raise cfg.ConfigError(f"--style {style!r}: one of {', '.join(STYLES)}")
+    try:
+        assets = visual.original_assets(original_python)
+    except ValueError as e:
+        raise cfg.ConfigError(
+            f"--style meshes (the default) draws the original's meshes, from the gymnasium-robotics of "
+            f"--original-python: {e}; --style primitives draws the physics model's collision primitives without it"
+        ) from e
+    drawn = visual.build(assets, env.config.xml, env.config.base)
+    try:
+        return Scene(drawn, visual.mapping(physics, drawn), style)
+    except ValueError as e:
+        where = assets / env.config.xml
+        raise ValueError(f"the original's {where} cannot draw the {env.name} physics model: {e}") from e
+
+
+@dataclasses.dataclass(frozen=True)
 class Plan:
     """A checked render, ready to run (nothing compiled yet).
 
@@ -103,7 +157,9 @@ class Plan:
       epoch: the epoch drawn (epochs done).
       run: the chosen run's index on the vmapped runs axis (``point * seeds + seed index``).
       label: its sweep point (``""`` without a sweep).
-      out: the video file.
+      out: the video file (``.mp4``) or the picture (``.png``).
+      scene: what the frames draw.
+      frame: for a picture, the index of its frame in the video; None for the video.
       source: where the agent comes from (``policy.choose``: the checkpoint of ``epoch``, or the policy file);
         None: the checkpoint of ``epoch``.
     """
@@ -115,6 +171,8 @@ class Plan:
     run: int
     label: str
     out: Path
+    scene: Scene
+    frame: int | None = None
     source: policy.Source | None = None
 
 
@@ -134,11 +192,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = run.Parser(
         prog=f"python -m {PROG}",
         description="Render episodes of a trained phes_jax.run run's deterministic policy (Fetch tasks) "
-        "to an mp4, headless, with the goal marked by a red sphere.",
+        "to an mp4 (or one frame to a png), headless, with the goal marked by a red sphere.",
         allow_abbrev=False,
     )
     p.add_argument("run", metavar="RUN", help="the run folder (phes_jax.run --out)")
-    p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write (overwritten if it exists)")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.mp4|FILE.png",
+        help="the video to write, or with .png one frame of it (--frame); overwritten if it exists",
+    )
     p.add_argument("--episodes", type=run.number(int, 1), default=3, metavar="N", help="episodes to play (default: 3)")
     for flag, metavar, minimum, default, meaning in (
         ("--seed-index", "I", 0, 0, "which of the run's vmapped seeds (0 ... seeds - 1) plays (default: 0)"),
@@ -162,6 +225,30 @@ def build_parser() -> argparse.ArgumentParser:
         type=run.number(float, 1e-3),
         default=None,
         help="frames per second of the video (default: real time, 1 / the env step: 25 for Fetch)",
+    )
+    p.add_argument(
+        "--frame",
+        type=run.number(int, 0),
+        default=None,
+        metavar="N",
+        help="with a .png --out: which frame of the video it holds, 0 ... episodes x (T + 1) - 1, where frame "
+        "e x (T + 1) is episode e's reset state (default: the last)",
+    )
+    p.add_argument(
+        "--style",
+        choices=STYLES,
+        default=STYLES[0],
+        help="meshes: the original gymnasium-robotics scene (the Fetch meshes, materials, textures, floor, "
+        "table and object), read from the side environment of --original-python; primitives: the physics "
+        "model's collision primitives, which need nothing else (default: meshes)",
+    )
+    p.add_argument(
+        "--original-python",
+        type=Path,
+        default=Path(evaluate.DEFAULT_ORIGINAL_PYTHON),
+        metavar="PYTHON",
+        help="with --style meshes: the python of the side environment with gymnasium-robotics 1.4.2, whose "
+        f"assets are drawn (make reference-venv builds it; default: {evaluate.DEFAULT_ORIGINAL_PYTHON})",
     )
     cam = DEFAULT_CAMERA
     p.add_argument(
@@ -215,12 +302,24 @@ def prepare(args: argparse.Namespace) -> Plan:
         )
     source = policy.choose(folder, args.epoch)
     out = Path(args.out)
-    if out.suffix.lower() != ".mp4":
-        raise cfg.ConfigError(f"--out {out}: the video is written as mp4; name a .mp4 file")
+    if out.suffix.lower() not in OUTPUTS:
+        raise cfg.ConfigError(f"--out {out}: the video is written as mp4, one frame as png; name a .mp4 or .png file")
+    still = out.suffix.lower() == ".png"
+    if args.frame is not None and not still:
+        raise cfg.ConfigError(f"--frame {args.frame} picks the frame of a .png --out; a video holds every frame")
+    if args.fps is not None and still:
+        raise cfg.ConfigError(f"--fps {args.fps:g} is the video's frame rate; a .png holds one frame")
     run.check_writable(out.parent)
     trainer = train.make_train(config)
+    total = args.episodes * (trainer.env.episode_length + 1)  # frames of the video
+    if args.frame is not None and args.frame >= total:
+        raise cfg.ConfigError(
+            f"--frame {args.frame} is out of range: {args.episodes} episodes of {trainer.env.episode_length} steps "
+            f"give {total} frames (0 ... {total - 1})"
+        )
     if source.policy is not None:
         policy.check_matches(source.policy, trainer, folder / policy.FILE)
+    scene = make_scene(trainer.env, args.style, args.original_python)
     return Plan(
         config=config,
         trainer=trainer,
@@ -229,6 +328,8 @@ def prepare(args: argparse.Namespace) -> Plan:
         run=args.point * config.seeds + args.seed_index,
         label=labels[args.point],
         out=out,
+        scene=scene,
+        frame=(total - 1 if args.frame is None else args.frame) if still else None,
         source=source,
     )
 
@@ -240,7 +341,8 @@ def restore_policy(plan: Plan) -> ddpg.AgentState:
     return jax.tree.map(lambda x: x[plan.run], agents)
 
 
-def _frames(state: envs.State) -> Frames:
+def frames_of(state: envs.State) -> Frames:
+    """What the picture of a Fetch env state needs (its MuJoCo state and desired goal), of any batch shape."""
     data = state.pipeline_state
     return Frames(qpos=data.qpos, mocap_pos=data.mocap_pos, mocap_quat=data.mocap_quat, goal=state.obs["desired_goal"])
 
@@ -259,7 +361,7 @@ def make_rollout(
     env = trainer.env
 
     def rollout(agent_state: ddpg.AgentState, rng: jax.Array) -> tuple[Frames, jax.Array, jax.Array]:
-        played, metrics, frames = trainer.rollout(agent_state, rng, episodes, explore=False, trace=_frames)
+        played, metrics, frames = trainer.rollout(agent_state, rng, episodes, explore=False, trace=frames_of)
         success = env.is_success(played.ag[:, -1], played.goal[:, -1])
         return frames, success, metrics.get("overflow", 0.0)
 
@@ -290,12 +392,12 @@ def play(plan: Plan, agent: ddpg.AgentState, episodes: int, seed: int) -> tuple[
 
 
 class SceneRenderer:
-    """Draws states of one MuJoCo model offscreen, with the goal marked by the ``target0`` site.
+    """Draws env states in a scene offscreen, with the goal marked by the ``target0`` site.
 
     Use as a context manager (or call ``close``): the GL context is released on exit.
 
     Args:
-      model: the model the env was built from; it is copied (its offscreen buffer is
+      scene: what is drawn (:func:`make_scene`); its model is copied (its offscreen buffer is
         enlarged to the frame size in the copy), never changed.
       camera: the view.
       height, width: frame size in pixels.
@@ -304,8 +406,9 @@ class SceneRenderer:
       ValueError: the model has no ``target0`` site.
     """
 
-    def __init__(self, model: mujoco.MjModel, camera: Camera, height: int, width: int):
-        self._model = copy.deepcopy(model)
+    def __init__(self, scene: Scene, camera: Camera, height: int, width: int):
+        self._model = copy.deepcopy(scene.model)
+        self._mapping = scene.mapping
         buffer = self._model.vis.global_
         buffer.offwidth, buffer.offheight = max(buffer.offwidth, width), max(buffer.offheight, height)
         self._site = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_SITE, MARKER_SITE)
@@ -321,15 +424,16 @@ class SceneRenderer:
         self._renderer = mujoco.Renderer(self._model, height, width)
 
     def draw(self, frame: Frames) -> np.ndarray:
-        """The picture of one state, ``[height, width, 3]`` uint8, with the marker at ``frame.goal``.
+        """The picture of one state (of the env's physics model), ``[height, width, 3]`` uint8, with the marker at
+        ``frame.goal``.
 
         The marker's world position is written after the forward pass, which is
         where the scene reads it; the marker has no mass or contact.
         """
-        data = self._data
-        data.qpos[:] = frame.qpos
-        data.mocap_pos[:] = frame.mocap_pos
-        data.mocap_quat[:] = frame.mocap_quat
+        data, mapping = self._data, self._mapping
+        data.qpos[:] = frame.qpos[mapping.qpos]
+        data.mocap_pos[:] = frame.mocap_pos[mapping.mocap]
+        data.mocap_quat[:] = frame.mocap_quat[mapping.mocap]
         mujoco.mj_forward(self._model, data)
         data.site_xpos[self._site] = frame.goal
         self._renderer.update_scene(data, camera=self._camera)
@@ -370,29 +474,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     which = f"{plan.config.env} epoch {plan.epoch}, seed index {args.seed_index}"
     source = plan.source.what if plan.source is not None else "checkpoint"
     which += f", sweep point {plan.label}" if plan.label else ""
-    print(f"{PROG}: rendering {args.run}: {which} (from its {source})", file=sys.stderr)
+    print(f"{PROG}: rendering {args.run}: {which} (from its {source}), style {plan.scene.style}", file=sys.stderr)
     run.use_compile_cache(args.compile_cache)
     env = plan.trainer.env
     fps = args.fps or 1.0 / env.dt
     camera = Camera(args.lookat, args.distance, args.azimuth, args.elevation)
     # the GL context first: a machine that cannot render fails in seconds, not after the compile
-    with SceneRenderer(env.fm.mj_model, camera, args.height, args.width) as scene:
+    with SceneRenderer(plan.scene, camera, args.height, args.width) as scene:
         try:
             frames, success = play(plan, restore_policy(plan), args.episodes, args.seed)
         except ValueError as e:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             return 2
-        steps = frames.qpos.shape[1]
+        steps, size = frames.qpos.shape[1], f"{args.width}x{args.height}"
         plan.out.parent.mkdir(parents=True, exist_ok=True)
-        pictures = (
-            scene.draw(jax.tree.map(lambda x: x[e, t], frames)) for e in range(args.episodes) for t in range(steps)
-        )
-        bar = tqdm(pictures, total=args.episodes * steps, desc="frames", unit="frame", dynamic_ncols=True)
-        count = write_video(plan.out, bar, fps)
+        if plan.frame is not None:
+            imageio.imwrite(plan.out, scene.draw(jax.tree.map(lambda x: x[divmod(plan.frame, steps)], frames)))
+            wrote = f"frame {plan.frame} of {args.episodes * steps} ({args.episodes} episodes x {steps}), {size}"
+        else:
+            pictures = (
+                scene.draw(jax.tree.map(lambda x: x[e, t], frames)) for e in range(args.episodes) for t in range(steps)
+            )
+            bar = tqdm(pictures, total=args.episodes * steps, desc="frames", unit="frame", dynamic_ncols=True)
+            count = write_video(plan.out, bar, fps)
+            wrote = f"{count} frames ({args.episodes} episodes x {steps}), {size} at {fps:g} fps"
     successes = [int(s) for s in success]
     print(
-        f"{PROG}: wrote {plan.out}: {count} frames ({args.episodes} episodes x {steps}), "
-        f"{args.width}x{args.height} at {fps:g} fps; {which}; "
+        f"{PROG}: wrote {plan.out}: {wrote}, {plan.scene.style} style; {which}; "
         f"episode successes {successes} ({sum(successes)} of {args.episodes})"
     )
     return 0

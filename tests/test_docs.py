@@ -134,6 +134,9 @@ TRAIN = {"device_kind": "NVIDIA H100", "sps": [], "to90": [], "seeds": [{
     "epoch_s_median": 12.0, "time_ratio_vs_1_seed": 1.5, "sps_all_seeds": 53333.3}], "profile": [{
     "exp": "E1", "env": "FetchPush", "physics": "mjx-warp", "num_envs": 256, "seeds": 5, "epoch_s_median": 10.0,
     "compile_s": 50.0, "epoch_share": {"env rollout": 0.5, "evaluation": 0.25, "rest": 0.25}}]}  # fmt: skip
+RENDER = {"device": "cpu", "host": {"cpu": "AMD EPYC", "cpus": 2}, "mujoco_gl": "egl", "size": [640, 480], "note": "",
+          "styles": [{"style": "meshes", "gl_renderer": "llvmpipe", "frames": 100, "draw_ms_median": 40.0,
+                      "draw_ms_quartiles": [38.04, 42.0], "encode_ms_per_frame": 12.34}]}  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -147,6 +150,8 @@ TRAIN = {"device_kind": "NVIDIA H100", "sps": [], "to90": [], "seeds": [{
          ["NVIDIA H100", "mjx-warp", "FetchPush", "256", "5", "12.00", "1.50", "53,333"]),
         ("train-profile", "bench_train_h100.json", TRAIN,
          ["NVIDIA H100", "mjx-warp", "E1", "FetchPush", "256 x 5", "10.00", "50%", "25%", "25%", "50.0"]),
+        ("render", "bench_render_cpu.json", RENDER,
+         ["AMD EPYC, 2 CPUs", "egl: llvmpipe", "meshes", "640x480", "100", "40.0", "38.0-42.0", "25.0", "12.3", "-"]),
     ],
 )  # fmt: skip
 def test_a_record_in_its_scripts_layout_gives_its_row(results_root, name, file, data, cells):

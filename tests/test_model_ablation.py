@@ -1,14 +1,14 @@
 """``experiments.model_ablation``: the original MJCF, stepped by this MuJoCo, replays its own recording, and
 loses it without the base's floor support (the finding the floor-supported base of ``envs/fetch`` rests on)."""
 
-from envs.fetch import fidelity
+from envs.fetch import fidelity, visual
 from experiments import model_ablation as ma
 from tests.test_evaluate import ORIGINAL_PYTHON
 
 
 def test_the_original_needs_its_floor_supported_base():
     assert ORIGINAL_PYTHON.is_file(), f"{ORIGINAL_PYTHON} is missing: make reference-venv builds it"
-    assets = ma.original_assets(ORIGINAL_PYTHON)
+    assets = visual.original_assets(ORIGINAL_PYTHON)
     arrays, meta = fidelity.load_reference()
     for label, bound in [("original", (0.0, 0.1)), ("original, base box, other meshes not colliding", (0.0, 0.1)),
                          ("original, base-floor contact removed", (0.2, 1.0)),

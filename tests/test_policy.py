@@ -160,7 +160,7 @@ def test_render_and_evaluate_play_a_folder_holding_only_the_policy_file(folders,
     monkeypatch.setattr(render, "play", spy)
     video = tmp_path / "only.mp4"
     argv = [str(folder), "--out", str(video), "--episodes", "1", "--seed-index", "1", "--width", "64", "--height", "48",
-            "--compile-cache", "off"]  # fmt: skip
+            "--style", "primitives", "--compile-cache", "off"]  # fmt: skip
     assert render.main(argv) == 0
     assert "(from its policy file)" in capsys.readouterr().err
     acts_as_checkpointed(played["agent"], 1)
