@@ -446,6 +446,22 @@ def render_costs(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("bench_render_*.json", "python -m experiments.bench_render"))
 
 
+def policy_precision(ctx: Context) -> str:
+    """A policy's success on the original in float32 and float16, on the same episodes (``policy_precision``)."""
+    rows = [
+        (r, [e["folder"].removeprefix("experiments/results/"), e["region"], run["run"], str(e["epoch"]),
+             num(run["episodes"]), f"{run['float32']:.3f}", f"{run['float16']:.3f}", f"{run['difference']:+.3f}",
+             f"[{run['difference_ci95'][0]:+.3f}, {run['difference_ci95'][1]:+.3f}]",
+             f"{run['lost']} / {run['gained']}", f"{run['mcnemar_p']:.2f}", f"{r.data['host']['cpu']}, {r.data['host']['cpus']} CPUs"])
+        for r in ctx.records("policy_precision*.json")
+        for e in r.data["entries"]
+        for run in e["runs"]
+    ]  # fmt: skip
+    header = ["run folder", "goals", "run", "epoch", "episodes", "float32", "float16", "difference",
+              "95% interval", "lost / gained", "McNemar p", "host"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("policy_precision_*.json", "python -m experiments.policy_precision"))
+
+
 def scaling(ctx: Context) -> str:
     """Whole-loop env steps/s on 1, 2, 4, 8 devices (``experiments.bench_scaling``)."""
     rows = [
@@ -825,6 +841,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "agent": agent_costs,
     "compile": compile_split,
     "render": render_costs,
+    "policy-precision": policy_precision,
     "scaling": scaling,
     "free-space": free_space,
     "contact": contact_runs,
