@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 from experiments import ablation  # noqa: E402
 from experiments import report  # noqa: E402
 from phes_jax import networks  # noqa: E402
-from phes_jax.report import markdown_table  # noqa: E402
+from phes_jax.report import markdown_table, reaches  # noqa: E402
 
 PROG = "experiments.screen"
 GRID = ablation.ROOT / "experiments" / "screen_attention_cpu.json"
@@ -96,8 +96,9 @@ class SeedResult:
 
 
 def first_epoch(epochs: np.ndarray, values: np.ndarray, level: float) -> int | None:
-    """The first epoch whose value reaches ``level`` (None: none does)."""
-    hits = np.flatnonzero(values >= level)
+    """The first epoch whose value reaches ``level`` (``phes_jax.report.reaches``: a float32 fraction stored
+    just under it counts; None: none does)."""
+    hits = np.flatnonzero(reaches(values, level))
     return int(epochs[hits[0]]) if hits.size else None
 
 

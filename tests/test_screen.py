@@ -94,6 +94,13 @@ def test_the_screen_score_is_the_mean_of_the_last_ten_epochs():
     assert r.first_learns == 51 and r.first_90 is None and r.best == pytest.approx(0.8)
 
 
+def test_first_epoch_counts_a_float32_fraction_stored_just_under_its_level():
+    # 45 of 50 episodes as the metrics store it (float32, read back as 0.89999998)
+    values = np.array([0.5, float(np.float32(45) / np.float32(50)), 0.95])
+    assert screen.first_epoch(np.arange(1, 4), values, 0.9) == 2
+    assert screen.first_epoch(np.arange(1, 4), np.array([0.5, 0.88, 0.89]), 0.9) is None
+
+
 def test_stage2_takes_the_three_best_and_breaks_ties_by_the_earlier_epoch_at_half():
     seed0 = {
         "a": _seed(0.90, 40),
