@@ -608,6 +608,40 @@ def scripted_transfer(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("scripted_transfer_*.json", "python -m experiments.scripted_transfer"))
 
 
+def strike_family(ctx: Context) -> str:
+    """The FetchSlide strike family (``experiments.strike_family``) on this project's physics against the
+    original, strike by strike, from the same starts."""
+    used = ctx.records("strike_family_*.json")
+    rows = []
+    for r in used:
+        for name, t in r.data["strikes"].items() if r.data["impl"] != "original" else ():
+            s, paired, (low, high) = t["strike"], t["paired"], t["original_minus_mjx_95"]
+            rows.append((r, [
+                r.physics(), name,
+                f"{num(s['gain'], 1)} / {num(s['aim'], 1)} / {num(s['offset'] * 1e3, 0)} / {num(s['height'] * 1e3, 1)}",
+                f"{interval(t['mjx']['success'], 3)} / {interval(t['original']['success'], 3)}",
+                f"[{num(low, 3)}, {num(high, 3)}]",
+                f"{interval(t['mjx']['final_distance'], 3)} / {interval(t['original']['final_distance'], 3)}",
+                num(t["median_difference_mm"], 1), num(t["ks"]["p"], 2),
+                f"{num(t['landing_mm']['median'], 1)} / {num(t['landing_mm']['p90'], 1)}", num(paired["travel_mm"], 1),
+                f"{num(paired['heading_deg'], 2)} / {num(paired['heading_p90_deg'], 2)}",
+                ", ".join(k for k, inside in t["within"].items() if not inside) or "none",
+            ]))  # fmt: skip
+    header = ["physics", "strike", "gain / aim / offset mm / height mm", "success (physics / original)",
+              "original - physics success, 95% interval", "median final distance m (physics / original)",
+              "difference of the medians mm", "KS p (final distances)", "lands mm from the original's: median / p90",
+              "slides further than the original mm (median)", "heading difference deg: median / p90",
+              "outside (success interval, median within 5 mm)"]  # fmt: skip
+    notes = [
+        f"`{r.file}`: the original's episodes ({', '.join(f'{k} {v}' for k, v in r.data['versions'].items())}), "
+        f"{num(r.data['episodes'])} a strike from reset seeds {r.data['first_seed']}-"
+        f"{r.data['first_seed'] + r.data['episodes'] - 1}; each physics' file plays as many from the same starts."
+        for r in used if r.data["impl"] == "original"
+    ]  # fmt: skip
+    table = tabled(ctx, header, rows, none_yet("strike_family_*.json", "python -m experiments.strike_family"))
+    return with_notes(table, notes)
+
+
 def policy_transfer(ctx: Context) -> str:
     """Trained policies played on MJX and on the original (``phes_jax.evaluate``'s ``transfer.json``)."""
     used = ctx.records("transfer_*.json")
@@ -849,6 +883,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "iterations": iterations,
     "stability": stability,
     "scripted-transfer": scripted_transfer,
+    "strike-family": strike_family,
     "policy-transfer": policy_transfer,
 }
 

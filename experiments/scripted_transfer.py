@@ -35,7 +35,10 @@ figures.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
+import math
 import platform
 import time
 from pathlib import Path
@@ -47,7 +50,7 @@ import numpy as np
 from scipy import stats
 
 import envs
-from envs.base import State
+from envs.base import State, require
 from envs.fetch import fidelity
 from envs.fetch.env import FetchEnv
 from phes_jax import evaluate
@@ -59,6 +62,8 @@ LINED_UP = 0.015  # metres in xy that count as lined up
 AT_HEIGHT = 0.01  # metres in z that count as at the block's height
 RUNUP = 0.11  # metres the grip runs along the line before it meets the puck
 PUCK_RADIUS = 0.025
+PUCK_HALF_HEIGHT = 0.02
+FINGER_BOTTOM = 0.0185  # metres the closed finger boxes reach below the grip
 FINGERS = (0.0135, 0.015)  # half-extents (x, y) of the closed finger pair around the grip
 STRIKE_HEIGHT = 0.005  # metres above the puck's centre the grip strikes at
 STRIKE_GAIN = 1.5  # strike action per square root of the metres the puck has to go
@@ -103,31 +108,68 @@ def push(obs: jax.Array, goal: jax.Array) -> jax.Array:
     return jnp.concatenate([_move(grip, jnp.where(pushing, drive, approach)), jnp.zeros(1)])
 
 
-def slide(obs: jax.Array, goal: jax.Array) -> jax.Array:
-    """FetchSlide: strike the puck towards the goal with a corner of the closed fingers, then rise and wait.
+@dataclasses.dataclass(frozen=True)
+class Strike:
+    """How a FetchSlide strike meets the puck (``strike``).
+
+    Attributes:
+      gain: strike action per square root of the metres the puck has to go (the approach speed; an action of
+        1 moves the mocap 5 cm a control step).
+      aim: the point of the closed fingers' front face that is aimed at the puck, from -1 (the front corner on
+        the near side of the goal line) through 0 (the face's centre) to 1 (the corner on the far side).
+      offset: metres the aimed point's line of travel passes beside the puck's centre, towards the far side of
+        the goal line (0: it meets the puck's rear point on the goal line).
+      height: metres above the puck's centre the grip strikes at (the finger boxes reach 18.5 mm below the
+        grip, the table is 20 mm below the puck's centre).
+    """
+
+    gain: float = STRIKE_GAIN
+    aim: float = 1.0
+    offset: float = 0.0
+    height: float = STRIKE_HEIGHT
+
+    def __post_init__(self):
+        require(self.gain > 0, "gain", f"must be > 0 (the strike's speed per square root of a metre), got {self.gain}")
+        require(-1.0 <= self.aim <= 1.0, "aim", f"must lie in [-1, 1] (corner to corner of the face), got {self.aim}")
+        require(abs(self.offset) < PUCK_RADIUS, "offset",
+                f"must be smaller than the puck's radius {PUCK_RADIUS} m in size, or the strike misses; got {self.offset}")
+        require(FINGER_BOTTOM - PUCK_HALF_HEIGHT < self.height < FINGER_BOTTOM + PUCK_HALF_HEIGHT, "height",
+                f"must lie in ({FINGER_BOTTOM - PUCK_HALF_HEIGHT:.4f}, {FINGER_BOTTOM + PUCK_HALF_HEIGHT:.4f}) m, where the "
+                f"fingers reach the puck's side above the table; got {self.height}")  # fmt: skip
+
+
+def strike(s: Strike, obs: jax.Array, goal: jax.Array) -> jax.Array:
+    """FetchSlide: strike the puck towards the goal with the point of the closed fingers that ``s`` aims, then
+    rise and wait.
 
     A finger face sends the puck along its normal whatever the strike's direction; a corner sends it along
     the line from the corner to the puck's centre. So the grip lines up ``RUNUP`` behind the point where the
-    front corner on the far side of the line meets the puck on that line, at the puck's height, strikes along
-    the line at a speed that grows with the square root of the distance to go (a puck with Coulomb
-    friction slides ``v^2 / 2 mu g``), and once the puck moves, rises and waits for it to stop."""
+    aimed point meets the puck (on the goal line, or ``s.offset`` beside it), at ``s.height`` above the puck's
+    centre, strikes along the line at a speed that grows with the square root of the distance to go (a puck
+    with Coulomb friction slides ``v^2 / 2 mu g``), and once the puck moves, rises and waits for it to stop."""
     grip, puck = obs[:3], obs[3:6]
     moving = jnp.linalg.norm(obs[14:16] + obs[20:22]) > MOVING  # the puck's xy velocity times dt
     line = _goal_line(puck, goal)
-    corner = jnp.array([FINGERS[0], 0.0]) + jnp.array([0.0, FINGERS[1]]) * jnp.sign(line[1])
-    impact = puck[:2] - PUCK_RADIUS * line - corner
-    height = puck[2] + STRIKE_HEIGHT
+    side = jnp.sign(line[1])  # the far side of the line, in the grip's y
+    aimed = jnp.array([FINGERS[0], s.aim * FINGERS[1]]) * jnp.array([1.0, side])
+    beside = side * jnp.array([-line[1], line[0]])  # across the line, towards the far side
+    impact = puck[:2] - math.sqrt(PUCK_RADIUS**2 - s.offset**2) * line + s.offset * beside - aimed
+    height = puck[2] + s.height
     approach, _ = _line_up(grip, puck, impact - RUNUP * line, height)
     rel = grip[:2] - impact
     along = rel @ line
     across = rel - along * line
     on_line = (jnp.linalg.norm(across) < LINED_UP) & (along > -RUNUP - LINED_UP) & (along < LINED_UP)
     striking = on_line & (jnp.abs(grip[2] - height) < AT_HEIGHT) & ~moving
-    speed = jnp.clip(STRIKE_GAIN * jnp.sqrt(jnp.linalg.norm(goal[:2] - puck[:2])), 0.0, 1.0)
-    strike = jnp.concatenate([speed * line - GAIN * across, GAIN * (height - grip[2:3])])
+    speed = jnp.clip(s.gain * jnp.sqrt(jnp.linalg.norm(goal[:2] - puck[:2])), 0.0, 1.0)
+    hit = jnp.concatenate([speed * line - GAIN * across, GAIN * (height - grip[2:3])])
     wait = jnp.concatenate([grip[:2], puck[2:3] + HOVER])
-    act = jnp.where(striking, jnp.clip(strike, -1.0, 1.0), _move(grip, jnp.where(moving, wait, approach)))
+    act = jnp.where(striking, jnp.clip(hit, -1.0, 1.0), _move(grip, jnp.where(moving, wait, approach)))
     return jnp.concatenate([act, jnp.zeros(1)])
+
+
+slide = functools.partial(strike, Strike())
+slide.__doc__ = "FetchSlide: ``strike`` with the far corner, on the goal line, 5 mm above the puck's centre."
 
 
 def pick_and_place(obs: jax.Array, goal: jax.Array) -> jax.Array:
