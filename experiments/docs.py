@@ -642,6 +642,44 @@ def strike_family(ctx: Context) -> str:
     return with_notes(table, notes)
 
 
+def signed_span(values: Sequence[float], digits: int) -> str:
+    """``min to max`` of ``values``, which may be negative (one value alone if they are equal at ``digits``)."""
+    low, high = num(min(values), digits), num(max(values), digits)
+    return low if low == high else f"{low} to {high}"
+
+
+def strike_ablation(ctx: Context) -> str:
+    """The strike family on the original's MJCF moved part by part towards this project's
+    (``experiments.strike_ablation``): each row's figures, min-max over the strikes."""
+    used = ctx.records("strike_ablation*.json")
+    rows = []
+    for r in used:
+        for label, row in r.data["rows"].items():
+            s = list(row["strikes"].values())
+            inside = [sum(x["within"][k] for x in s) for k in ("success", "median")]
+            rows.append((r, [
+                label, num(row["recorded_strike_mm"], 1),
+                span([x["from_first_row"]["landing_mm"]["median"] for x in s], 1),
+                span([x["landing_mm"]["median"] for x in s], 1), signed_span([x["paired"]["travel_mm"] for x in s], 1),
+                span([x["paired"]["heading_deg"] for x in s], 2), signed_span([x["median_difference_mm"] for x in s], 1),
+                f"{inside[0]} / {inside[1]} of {len(s)}",
+            ]))  # fmt: skip
+    header = ["MJCF", "recorded strike: puck ends mm from the recording's", "lands mm from the first row's (median)",
+              "lands mm from the original's (median)", "slides further than the original mm (median)",
+              "heading difference from the original deg (median)", "median final distance minus the original's mm",
+              "strikes inside the original's success interval / with the median within 5 mm"]  # fmt: skip
+    notes = [
+        f"`{r.file}`: {r.data['engine']}, {num(r.data['episodes'])} episodes a strike from reset seeds "
+        f"{r.data['first_seed']}-{r.data['first_seed'] + r.data['episodes'] - 1}; the original: MuJoCo "
+        f"{r.data['original_versions']['mujoco']}. Of the options and the finger, puck and table geoms' attributes, the "
+        "first row's compiled model and this project's differ in "
+        + ("; ".join(f"`{k}` ({v[0]} / {v[1]})" for k, v in r.data["differences"].items()) or "none") + "."
+        for r in used
+    ]  # fmt: skip
+    table = tabled(ctx, header, rows, none_yet("strike_ablation_*.json", "python -m experiments.strike_ablation"))
+    return with_notes(table, notes)
+
+
 def policy_transfer(ctx: Context) -> str:
     """Trained policies played on MJX and on the original (``phes_jax.evaluate``'s ``transfer.json``)."""
     used = ctx.records("transfer_*.json")
@@ -884,6 +922,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "stability": stability,
     "scripted-transfer": scripted_transfer,
     "strike-family": strike_family,
+    "strike-ablation": strike_ablation,
     "policy-transfer": policy_transfer,
 }
 

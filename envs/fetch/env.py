@@ -39,6 +39,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import mjx
 
@@ -233,7 +234,9 @@ class FetchEnv(GoalEnv):
 
     goal_size = 3
 
-    def __init__(self, name: str, config: FetchConfig):
+    def __init__(self, name: str, config: FetchConfig, spec: mujoco.MjSpec | None = None):
+        """Task ``name`` under ``config``; ``spec``: an MJCF to build in place of ``assets/<config.xml>`` (one with
+        the same names: the original's, or a variant of it; see ``model.build``)."""
         config.validate()
         impl = physics.resolve_impl(config.impl)
         puck = ("prism" if impl == "jax" else "cylinder") if config.puck == "auto" else config.puck
@@ -248,7 +251,8 @@ class FetchEnv(GoalEnv):
         self.obs_tokens = OBJECT_TOKENS if config.has_object else REACH_TOKENS
         check_tokens(self.obs_tokens, self.obs_tokens[-1].stop)
         self.tolerance = TOLERANCE[name]
-        self.fm: FetchModel = build(config.xml, config.physics, config.gripper_extra_height)
+        self.spec = None if spec is None else spec.copy()
+        self.fm: FetchModel = build(config.xml, config.physics, config.gripper_extra_height, spec)
         physics.check_model(self.fm.mj_model, impl)
         self.sys, self._data0 = physics.place(self.fm.mj_model, self.fm.setup_data, impl, config.worlds)
         self._initial_grip = jnp.asarray(self.fm.initial_grip, jnp.float32)
@@ -276,7 +280,7 @@ class FetchEnv(GoalEnv):
         """This task with MJX-Warp's contact pool sized for ``worlds`` envs per call (others: itself)."""
         if self.config.impl != "warp" or worlds == self.config.worlds:
             return self
-        return FetchEnv(self.name, dataclasses.replace(self.config, worlds=worlds))
+        return FetchEnv(self.name, dataclasses.replace(self.config, worlds=worlds), self.spec)
 
     # -- observation --------------------------------------------------------------
     def _site_vel(self, data: mjx.Data, site: int, mask: np.ndarray) -> tuple[jax.Array, jax.Array]:

@@ -178,7 +178,7 @@ def replay_c(
     m: mujoco.MjModel,
     d: mujoco.MjData,
     actions: np.ndarray,
-    grip_site: int,
+    site: int,
     gripper_body: int,
     finger_act: np.ndarray,
     finger_qpos_adr: np.ndarray,
@@ -189,17 +189,17 @@ def replay_c(
     re-based on the gripper body, finger ``ctrl = qpos + a``, blocked fingers pinned then a forward pass.
 
     Returns:
-      ``[T + 1, 3]`` grip-site path.
+      ``[T + 1, 3]`` path of site ``site`` (the grip's in the fidelity replays).
     """
     mujoco.mj_forward(m, d)
-    path = [d.site_xpos[grip_site].copy()]
+    path = [d.site_xpos[site].copy()]
     for a in actions:
         set_controls(d, a, gripper_body, finger_act, finger_qpos_adr, block_gripper)
         mujoco.mj_step(m, d, nstep=n_substeps)
         if block_gripper:
             d.qpos[finger_qpos_adr] = 0.0
             mujoco.mj_forward(m, d)
-        path.append(d.site_xpos[grip_site].copy())
+        path.append(d.site_xpos[site].copy())
     return np.asarray(path)
 
 

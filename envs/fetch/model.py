@@ -122,8 +122,8 @@ class FetchModel:
     setup_data: mujoco.MjData
 
 
-def _compile(xml: str, physics: Physics) -> mujoco.MjModel:
-    spec = mujoco.MjSpec.from_file(str(ASSETS / xml))
+def _compile(xml: str, physics: Physics, spec: mujoco.MjSpec | None) -> mujoco.MjModel:
+    spec = mujoco.MjSpec.from_file(str(ASSETS / xml)) if spec is None else spec.copy()
     if xml == "slide.xml" and physics.puck == "prism":
         geom = spec.geom("object0")
         radius, half_height = geom.size[0], geom.size[1]
@@ -210,15 +210,16 @@ def _id(model, kind, name) -> int:
     return mujoco.mj_name2id(model, kind, name)
 
 
-def build(xml: str, physics: Physics, gripper_extra_height: float) -> FetchModel:
-    """Compiles ``assets/xml`` and replays the original's arm setup.
+def build(xml: str, physics: Physics, gripper_extra_height: float, spec: mujoco.MjSpec | None = None) -> FetchModel:
+    """Compiles ``assets/xml`` (or ``spec``, an MJCF of the task ``xml`` with the same names, such as the
+    original's) and replays the original's arm setup.
 
     The setup (gymnasium-robotics ``MujocoFetchEnv._env_setup``): base slides
     and object joint at the original's initial qpos, forward, mocap to the grip site plus
     ``[-0.498, 0.005, -0.431 + gripper_extra_height]`` with quaternion
     ``[1, 0, 1, 0]``, 10 control steps. Its final qpos/qvel is the reset state.
     """
-    model = _compile(xml, physics)
+    model = _compile(xml, physics, spec)
     data = mujoco.MjData(model)
     has_object = xml in OBJECT_QPOS0
     obj_joint = _id(model, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")
