@@ -10,9 +10,10 @@ at this process's MuJoCo and the MJCF moves, from gymnasium-robotics 1.4.2's own
 through the side environment's python) to this project's, one part at a time (``STEPS``, each on top of the
 ones before):
 
-* the original, libccd for convex pairs (``nativeccd`` disabled, as this project's MJCF had it) and the
-  original's solver iterations (100 / 50);
-* this project's options (10 / 10 iterations: the only option the two differ in, ``differences``);
+* the original, libccd for convex pairs (``nativeccd`` disabled, as this project's MJCF had it on MuJoCo C)
+  and the original's solver iterations (100 / 50);
+* this project's options (10 / 10 iterations; the only other option the two differ in, ``differences``, is
+  the collision flags, which the last two steps set);
 * the puck's contacts (finger-puck, puck-table, puck-floor) as this project's explicit pairs, with their
   parameters;
 * every contact as this project's explicit pairs: no other robot mesh collides, the finger-table and
@@ -21,15 +22,16 @@ ones before):
 * the head joints removed (this project fixes them);
 * MuJoCo's native convex collisions with one contact per convex pair (``multiccd`` disabled): the original's
   MuJoCo 3.11 gave a pair with a margin (the finger boxes') one native contact, 3.17 gives it several;
-* the puck's table pair on a massless box inside the puck (``envs.fetch.model``'s puck contacts), whose
-  corners keep the resting puck on four table contacts without multicontact.
+* the puck's table pair on a massless box inside the puck (``envs.fetch.model.puck_contacts``), whose
+  corners keep the resting puck on four table contacts without multicontact: this project's MJCF as MuJoCo C
+  plays it.
 
 Then ``NATIVE``, the original with MuJoCo 3.17's native convex collisions and multicontact (its defaults), and
-``OURS``, this project's MJCF (``impl="c"``). The finger, puck and table geoms are the same in both files (``differences`` lists every
-attribute of them and every option the compiled models differ in). Every row plays each strike of
-``strike_family.FAMILY`` from the original's starts and is compared with the original's episodes
-(``strike_family_original_cpu.json``, MuJoCo 3.11) and, episode by episode, with the first row: how far each
-puck comes to rest from where it did there (``strike_family.landing``). The recorded strike of the reference
+``OURS``, this project's MJCF (``impl="c"``). The finger, puck and table geoms are the same in both files
+(``differences`` lists every attribute of them and every option the compiled models differ in). Every row
+plays each strike of ``strike_family.FAMILY`` from the original's starts and is compared with the original's
+episodes (``strike_family_original_cpu.json``, MuJoCo 3.11) and, episode by episode, with the first row: how
+far each puck comes to rest from where it did there (``strike_family.landing``). The recorded strike of the reference
 data (open loop) is replayed on every row too (how far its puck ends from the recording's). Writes
 ``OUT/strike_ablation_cpu.json``.
 """
@@ -95,6 +97,10 @@ def _native_single(spec: mujoco.MjSpec) -> None:
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
 
 
+def _puck_box(spec: mujoco.MjSpec) -> None:
+    model.puck_contacts(spec, "c")
+
+
 def _box_base(spec: mujoco.MjSpec) -> None:
     model_ablation._box_base(spec, XML)
 
@@ -112,7 +118,7 @@ STEPS: tuple[tuple[str, Callable[[mujoco.MjSpec], None] | None, bool], ...] = (
     ("+ this project's base box", _box_base, True),
     ("+ the head joints removed", _no_head, True),
     ("+ native convex collisions, one contact per convex pair", _native_single, True),
-    ("+ the puck's table pair on a box inside the puck", model.warp_puck_contacts, True),
+    ("+ the puck's table pair on a box inside the puck", _puck_box, True),
 )
 NATIVE = "original, MuJoCo's native convex collisions, the original's iterations 100 / 50"
 OURS = "this project's MJCF"
@@ -129,7 +135,7 @@ def original_spec(assets: Path) -> mujoco.MjSpec:
 def variants(assets: Path) -> dict[str, tuple[mujoco.MjSpec | None, FetchConfig]]:
     """Every row's MJCF and config (MuJoCo C): ``STEPS`` on the original's spec, ``NATIVE`` and ``OURS`` (spec
     ``None``: this project's MJCF); ``FetchEnv(TASK, config, spec)`` builds a row's env."""
-    config = dataclasses.replace(TASKS[TASK], impl="c")
+    config = dataclasses.replace(TASKS[TASK], impl="c", puck="cylinder")
     original = dataclasses.replace(config, **ORIGINAL_ITERATIONS)
     spec, rows = original_spec(assets), {}
     for label, change, ours in STEPS:

@@ -61,6 +61,29 @@ def control_start(env):
     return m, d
 
 
+def finger_edge_in_puck(env):
+    """``(qpos, towards)``: the reset state of the Slide ``env`` with the puck pressed 0.5 mm onto the right finger's
+    front-outer edge, its centre 30 degrees off the front face's normal, in the direction ``towards`` (xy, unit)
+    from the edge."""
+    import mujoco
+    import numpy as np
+
+    m, fm = env.fm.mj_model, env.fm
+    d = mujoco.MjData(m)
+    d.qpos[:] = fm.qpos0
+    mujoco.mj_forward(m, d)
+    finger = m.geom("robot0:r_gripper_finger_link").id
+    axes = d.geom_xmat[finger].reshape(3, 3)
+    front, outer = axes[:, 2] * np.sign(axes[0, 2]), axes[:, 1] * np.sign(axes[1, 1])  # world +x, +y faces
+    half = m.geom_size[finger]
+    edge = d.geom_xpos[finger] + front * half[2] + outer * half[1]
+    towards = np.cos(np.radians(30)) * front[:2] + np.sin(np.radians(30)) * outer[:2]
+    towards /= np.linalg.norm(towards)
+    qpos = fm.qpos0.copy()
+    qpos[fm.object_qpos_adr : fm.object_qpos_adr + 3] = [*(edge[:2] + 0.0245 * towards), fm.height_offset]
+    return qpos, towards
+
+
 def tiny(env: str, **top):
     """The CPU default of E0 on ``env``, shrunk; ``top`` overrides top-level keys."""
     from phes_jax import config as cfg

@@ -9,6 +9,8 @@ MJX-Warp's. Every Fetch function is compiled once per task and physics in a
 test run (``conftest.fetch_run``).
 """
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -19,7 +21,7 @@ from scipy import stats
 import envs
 from envs.base import ConfigError
 from envs.fetch import fidelity
-from tests.conftest import FETCH_TASKS, fetch_env, fetch_run, reference
+from tests.conftest import FETCH_TASKS, fetch_env, fetch_run, finger_edge_in_puck, reference
 
 # the physics the recorded runs are replayed on here
 REPLAYED = ("c", "jax")
@@ -275,9 +277,40 @@ def test_slide_strike_sends_the_puck_sliding_as_in_the_original(impl):
     dev = fidelity.compare(fetch_env("FetchSlide", impl), arrays, fetch_run("FetchSlide", impl))["strike"]
     assert dev["object_moved_ref"] > 0.2 and dev["object_moved"] > 0.2
     # MJX-JAX's puck is a 16-gon prism, which MuJoCo C (float64) lands 34 mm from the original after 516 mm: a
-    # sliding puck amplifies any difference. MuJoCo C's is the original's cylinder with libccd's contacts
-    # (slide.xml): 19.5 mm off (MuJoCo 3.17's native contacts, with the earlier pairs' margin 0: 72 mm)
+    # sliding puck amplifies any difference. MuJoCo C's is the original's cylinder with model.puck_contacts:
+    # 17.9 mm off (libccd's contacts: 19.5 mm; MuJoCo 3.17's native multicontact, with the earlier pairs' margin
+    # 0: 72 mm)
     assert dev["object_final"] <= SLIDE_BOUND[impl], dev
+
+
+def c_contacts(m: mujoco.MjModel, qpos: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
+    """MuJoCo C's contacts at ``qpos`` of the Slide model ``m``: ``{(geom, geom): [n, 3] normals}``, names sorted."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    out = {}
+    for geoms, frame in zip(d.contact.geom, d.contact.frame):
+        key = tuple(sorted(m.geom(int(g)).name for g in geoms))
+        out[key] = np.concatenate([out.get(key, np.zeros((0, 3))), frame[None, :3]])
+    return out
+
+
+def test_a_finger_edge_pushes_the_puck_towards_its_axis_on_mujoco_c():
+    """``model.puck_contacts`` on MuJoCo C: a finger's front-outer edge pressed into the puck's side, the puck's
+    centre 30 degrees off the front face's normal, makes one contact whose normal runs from the edge to the puck's
+    axis (as the original's MuJoCo 3.11 has it), where MuJoCo 3.17's multicontact gives two with a face's normal;
+    the resting puck stands on four table contacts."""
+    env = fetch_env("FetchSlide", "c")
+    qpos, towards = finger_edge_in_puck(env)
+    pair = ("object0", "robot0:r_gripper_finger_link")
+    ours = c_contacts(env.fm.mj_model, qpos)
+    assert len(ours[pair]) == 1
+    assert np.degrees(np.arccos(abs(ours[pair][0, :2] @ towards))) < 6.0, ours[pair]
+    assert len(ours[("object0:base", "table0")]) == 4
+    multi = copy.deepcopy(env.fm.mj_model)
+    multi.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    native = c_contacts(multi, qpos)[pair]
+    assert len(native) == 2 and np.degrees(np.arccos(abs(native[0, :2] @ towards))) > 25.0, native
 
 
 @pytest.mark.mjx_replay

@@ -116,9 +116,9 @@ def test_scripted_episodes_are_distributed_as_on_the_original(task, impl):
 
 
 def test_the_slide_check_fails_on_mujoco_native_convex_contacts():
-    """The same MJCF with MuJoCo 3.17's native convex collisions (slide.xml's nativeccd flag cleared): a finger
-    corner's strike sends the puck along the finger face's normal, not towards the goal."""
+    """The same MJCF with MuJoCo 3.17's native convex multicontact (``model.puck_contacts``' multiccd flag cleared):
+    a finger corner's strike sends the puck along the finger face's normal, not towards the goal."""
     env = envs.make("FetchSlide", impl="c")
-    env.fm.mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+    env.fm.mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
     overlaps, ours = check(env, "FetchSlide")
     assert not overlaps["heading_spread"] and ours["heading_spread"]["value"] > 10.0, ours

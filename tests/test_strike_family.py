@@ -2,15 +2,18 @@
 at its speed, the paired statistics read the episodes right, and the family's corner and face strikes play on
 MuJoCo C and MJX-Warp as on the original (the first episodes of
 ``experiments/results/strike_family_original_cpu.json``, 400 a strike), while MuJoCo 3.17's libccd contacts of
-the finger boxes with the puck fail the same check."""
+the finger boxes with the puck (this project's MuJoCo C before ``envs.fetch.model.puck_contacts``) fail the same
+check."""
 
 import math
 from pathlib import Path
 
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
+import envs
 from envs.base import ConfigError
 from experiments import scripted_transfer as st
 from experiments import strike_family as sf
@@ -70,14 +73,14 @@ def test_the_paired_statistics_read_each_episode_against_the_original():
     assert landing["median"] == pytest.approx(3.0) and landing["p90"] == pytest.approx(8.6)
 
 
-def family_check(impl: str) -> tuple[list[str], dict]:
-    """``(failures, comparisons)``: the first ``EPISODES`` of the committed starts of ``STRIKES`` on ``impl``
+def family_check(env: envs.base.GoalEnv) -> tuple[list[str], dict]:
+    """``(failures, comparisons)``: the first ``EPISODES`` of the committed starts of ``STRIKES`` on ``env``
     against the original's; a failure names the strike and the statistic outside its bound."""
     original = sf.load_original(RESULTS)
     seeds = original["first_seed"] + np.arange(EPISODES)
     start_xy = st.starts(sf.TASK, seeds)[0]
     out, failures = {}, []
-    for name, (ep, _) in sf.play(fetch_env(sf.TASK, impl), {n: sf.FAMILY[n] for n in STRIKES}, seeds).items():
+    for name, (ep, _) in sf.play(env, {n: sf.FAMILY[n] for n in STRIKES}, seeds).items():
         theirs = {k: v[:EPISODES] for k, v in original["strikes"][name]["episodes"].items()}
         r = out[name] = sf.compare(ep, theirs, start_xy)
         failures += [f"{name} success"] * (not st.overlaps(r["mjx"], r["original"])["success"])
@@ -86,13 +89,22 @@ def family_check(impl: str) -> tuple[list[str], dict]:
     return failures, {name: (r["paired"], r["mjx"]["success"]) for name, r in out.items()}
 
 
-def test_the_strike_family_plays_on_mjx_warp_as_on_the_original():
-    failures, result = family_check("warp")
+@pytest.mark.parametrize("impl", ["c", "warp"])
+def test_the_strike_family_plays_as_on_the_original(impl):
+    failures, result = family_check(fetch_env(sf.TASK, impl))
     assert not failures, (failures, result)
 
 
 def test_the_strike_family_check_fails_on_libccd_finger_contacts():
-    """MuJoCo C with slide.xml's libccd contacts: a struck puck leaves a few tenths of a degree off the original's
-    heading and slides further."""
-    failures, result = family_check("c")
+    """MuJoCo C with libccd's finger-puck contacts (the puck's contacts before ``model.puck_contacts``: slide.xml's
+    ``nativeccd="disable"``, multicontact on, the table pair on the cylinder): a struck puck leaves a few tenths
+    of a degree off the original's heading and slides further."""
+    env = envs.make(sf.TASK, impl="c")
+    m = env.fm.mj_model
+    m.opt.disableflags = (m.opt.disableflags | int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)) & ~int(
+        mujoco.mjtDisableBit.mjDSBL_MULTICCD
+    )
+    table = [p for p in range(m.npair) if m.geom(int(m.pair_geom1[p])).name == "object0:base"]
+    m.pair_geom1[table] = m.geom("object0").id
+    failures, result = family_check(env)
     assert {"corner heading", "corner travel", "face travel"} <= set(failures), (failures, result)

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import FETCH_TASKS, control_start, reference
+from conftest import FETCH_TASKS, control_start, finger_edge_in_puck, reference
 
 import envs
 from envs.base import ConfigError
@@ -239,23 +239,12 @@ def puck_contacts(m: mujoco.MjModel, qpos: np.ndarray) -> dict[tuple[str, str], 
 
 def test_a_finger_edge_pushes_the_puck_towards_its_axis():
     """A finger's front-outer edge pressed into the puck's side, the puck's centre 30 degrees off the front face's
-    normal: one contact whose normal points along the line from the edge to the puck's axis (the original's
-    libccd contact), where MJX-Warp's multicontact gives two with a face's normal; the resting puck stands on
+    normal: one contact whose normal points along the line from the edge to the puck's axis (as the original's
+    MuJoCo 3.11 has it), where MJX-Warp's multicontact gives two with a face's normal; the resting puck stands on
     four table contacts."""
     env = warp_env("FetchSlide")
-    m, fm = env.fm.mj_model, env.fm
-    d = mujoco.MjData(m)
-    d.qpos[:] = fm.qpos0
-    mujoco.mj_forward(m, d)
-    finger = m.geom("robot0:r_gripper_finger_link").id
-    axes = d.geom_xmat[finger].reshape(3, 3)
-    front, outer = axes[:, 2] * np.sign(axes[0, 2]), axes[:, 1] * np.sign(axes[1, 1])  # world +x, +y faces
-    half = m.geom_size[finger]
-    edge = d.geom_xpos[finger] + front * half[2] + outer * half[1]
-    towards = np.cos(np.radians(30)) * front[:2] + np.sin(np.radians(30)) * outer[:2]
-    towards /= np.linalg.norm(towards)
-    qpos = fm.qpos0.copy()
-    qpos[fm.object_qpos_adr : fm.object_qpos_adr + 3] = [*(edge[:2] + 0.0245 * towards), fm.height_offset]
+    m = env.fm.mj_model
+    qpos, towards = finger_edge_in_puck(env)
 
     pair = ("object0", "robot0:r_gripper_finger_link")
     ours = puck_contacts(m, qpos)

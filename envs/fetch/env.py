@@ -236,7 +236,7 @@ class FetchEnv(GoalEnv):
 
     def __init__(self, name: str, config: FetchConfig, spec: mujoco.MjSpec | None = None):
         """Task ``name`` under ``config``; ``spec``: an MJCF to build in place of ``assets/<config.xml>`` (one with
-        the same names: the original's, or a variant of it; see ``model.build``)."""
+        the same names: the original's, or a variant of it), its puck as it stands (see ``model.build``)."""
         config.validate()
         impl = physics.resolve_impl(config.impl)
         puck = ("prism" if impl == "jax" else "cylinder") if config.puck == "auto" else config.puck

@@ -3,8 +3,8 @@
 Everything here happens once, at env construction, on the CPU with plain
 MuJoCo: load the task MJCF (``assets/``), give the Slide puck the shape the
 physics implementation collides (the original's cylinder on MuJoCo C and MJX-Warp, a
-convex prism mesh on MJX-JAX, which has no cylinder-box collision; on MJX-Warp its
-contacts are set up by :func:`warp_puck_contacts`), apply the
+convex prism mesh on MJX-JAX, which has no cylinder-box collision; the cylinder's
+contacts are set up by :func:`puck_contacts`), apply the
 physics options of the config, look up every id, and replay the original's
 ``_env_setup`` (gymnasium-robotics 1.4.2 ``fetch_env.py``) to get the initial
 state that every reset starts from. :func:`bounds` sizes MJX-Warp's contact
@@ -123,8 +123,9 @@ class FetchModel:
 
 
 def _compile(xml: str, physics: Physics, spec: mujoco.MjSpec | None) -> mujoco.MjModel:
+    puck = xml == "slide.xml" and spec is None  # a given spec's puck keeps its shape and contacts
     spec = mujoco.MjSpec.from_file(str(ASSETS / xml)) if spec is None else spec.copy()
-    if xml == "slide.xml" and physics.puck == "prism":
+    if puck and physics.puck == "prism":
         geom = spec.geom("object0")
         radius, half_height = geom.size[0], geom.size[1]
         mesh = spec.add_mesh()
@@ -135,8 +136,8 @@ def _compile(xml: str, physics: Physics, spec: mujoco.MjSpec | None) -> mujoco.M
         for pair in spec.pairs:
             if "object0" in (pair.geomname1, pair.geomname2):
                 pair.margin = 0.0  # MJX-JAX collides meshes without margins
-    if xml == "slide.xml" and physics.impl == "warp" and physics.puck == "cylinder":
-        warp_puck_contacts(spec)
+    if puck and physics.puck == "cylinder":
+        puck_contacts(spec, physics.impl)
     if not physics.floor_contact:
         for pair in list(spec.pairs):
             if {pair.geomname1, pair.geomname2} == {"object0", "floor0"}:
@@ -151,21 +152,26 @@ def _compile(xml: str, physics: Physics, spec: mujoco.MjSpec | None) -> mujoco.M
     return model
 
 
-def warp_puck_contacts(spec: mujoco.MjSpec) -> None:
-    """The Slide puck's contacts on MJX-Warp: multicontact off for convex pairs, and the puck's table pair moved
-    to a massless box inside it whose bottom face is the puck's and whose corners lie on the rim, on the puck's
-    x and y axes.
+def puck_contacts(spec: mujoco.MjSpec, impl: str) -> None:
+    """The Slide cylinder puck's contacts on MuJoCo C and MJX-Warp (``impl``): native convex collisions (MuJoCo C:
+    slide.xml's ``nativeccd="disable"`` cleared; MJX-Warp has no other) with one contact per convex pair
+    (multicontact off), and the puck's table pair moved to a massless box inside it whose bottom face is the
+    puck's and whose corners lie on the rim, on the puck's x and y axes.
 
-    slide.xml's ``nativeccd="disable"`` gives MuJoCo C the finger-puck contacts of the original's MuJoCo 3.11
-    (libccd); MJX-Warp ignores the flag, and its convex multicontact (MuJoCo 3.17's) gives a finger edge
-    striking the puck's side two rim contacts with the finger face's normal, so a struck puck goes where the
-    face points. With ``multiccd`` disabled, a box-cylinder pair makes one contact, its normal along the line
-    from the edge to the puck's axis, as the original's. It would leave the puck resting on the table on one
-    contact too; box-box pairs keep their multiple contacts (independent of ``multiccd`` in MuJoCo Warp), and
-    the box's four bottom corners are where the original's rim contacts with the table lie
-    (docs/FIDELITY.md, "The Slide strike").
+    The original's MuJoCo 3.11 meets a finger edge striking the puck's side, a box-cylinder pair with the
+    finger's margin, with its native convex collision, mostly on one contact whose normal runs from the edge to
+    the puck's axis. MuJoCo 3.17 (C and MJX-Warp alike) gives such a pair two rim contacts with the finger face's
+    normal, so a struck puck goes where the face points; libccd (``nativeccd="disable"``, MuJoCo C only) sends
+    it along the right line but a little faster, and a little off, than the original
+    (docs/FIDELITY.md, "The strike family"). With ``multiccd`` disabled, a box-cylinder pair makes one native
+    contact, as the original's. It would leave the puck resting on the table on one contact too; box-box pairs
+    keep their multiple contacts (a primitive collision, independent of ``multiccd``: MuJoCo C's always,
+    MJX-Warp's with ``nativeccd`` disabled), and the box's four bottom corners are where the original's rim
+    contacts with a resting puck lie.
     """
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    if impl == "c":
+        spec.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
     puck = spec.geom("object0")
     radius, half_height = puck.size[0], puck.size[1]
     base = spec.body("object0").add_geom()
@@ -211,8 +217,11 @@ def _id(model, kind, name) -> int:
 
 
 def build(xml: str, physics: Physics, gripper_extra_height: float, spec: mujoco.MjSpec | None = None) -> FetchModel:
-    """Compiles ``assets/xml`` (or ``spec``, an MJCF of the task ``xml`` with the same names, such as the
-    original's) and replays the original's arm setup.
+    """Compiles ``assets/xml`` and replays the original's arm setup.
+
+    ``spec``, an MJCF of the task ``xml`` with the same names (the original's, or a variant of it), is compiled
+    in place of ``assets/xml`` with the physics options but its own puck: the Slide puck's shape and contacts
+    (``physics.puck``, :func:`puck_contacts`) are set on ``assets/`` alone.
 
     The setup (gymnasium-robotics ``MujocoFetchEnv._env_setup``): base slides
     and object joint at the original's initial qpos, forward, mocap to the grip site plus

@@ -5,10 +5,11 @@
 <mujoco model="FetchSlide">
   <compiler angle="radian" coordinate="local"/>
   <option timestep="0.002">
-    <!-- libccd for convex pairs: the finger-puck contacts of the original's MuJoCo (3.11). From 3.17 on,
-         the native pipeline gives a finger edge striking the puck's side two rim contacts with the finger
-         face's normal, and a strike no longer sends the puck where it does in the original
-         (docs/FIDELITY.md, "The Slide strike"). MJX-Warp ignores this flag (envs.fetch.model). -->
+    <!-- nativeccd disabled: MJX-Warp collides box-box pairs (the fingers' and, on the cylinder puck, the box
+         inside it with the table) with its primitive collider, each on up to 8 contacts (it ignores the flag
+         otherwise), and MuJoCo C takes libccd for convex pairs. The cylinder puck's contacts on MuJoCo C and
+         MJX-Warp are set by envs.fetch.model.puck_contacts: native, one contact per convex pair, as the
+         original's MuJoCo (3.11) meets a finger edge striking the puck (docs/FIDELITY.md, "The Slide strike"). -->
     <flag warmstart="enable" nativeccd="disable"/>
   </option>
   <include file="shared.xml"/>
