@@ -661,7 +661,8 @@ def strike_ablation(ctx: Context) -> str:
                 label, num(row["recorded_strike_mm"], 1),
                 span([x["from_first_row"]["landing_mm"]["median"] for x in s], 1),
                 span([x["landing_mm"]["median"] for x in s], 1), signed_span([x["paired"]["travel_mm"] for x in s], 1),
-                span([x["paired"]["heading_deg"] for x in s], 2), signed_span([x["median_difference_mm"] for x in s], 1),
+                span([x["paired"]["heading_deg"] for x in s], 2),
+                signed_span([x["median_difference_mm"] for x in s], 1),
                 f"{inside[0]} / {inside[1]} of {len(s)}",
             ]))  # fmt: skip
     header = ["MJCF", "recorded strike: puck ends mm from the recording's", "lands mm from the first row's (median)",
@@ -671,8 +672,8 @@ def strike_ablation(ctx: Context) -> str:
     notes = [
         f"`{r.file}`: {r.data['engine']}, {num(r.data['episodes'])} episodes a strike from reset seeds "
         f"{r.data['first_seed']}-{r.data['first_seed'] + r.data['episodes'] - 1}; the original: MuJoCo "
-        f"{r.data['original_versions']['mujoco']}. Of the options and the finger, puck and table geoms' attributes, the "
-        "first row's compiled model and this project's differ in "
+        f"{r.data['original_versions']['mujoco']}. Of the options and the finger, puck and table geoms' "
+        "attributes, the first row's compiled model and this project's differ in "
         + ("; ".join(f"`{k}` ({v[0]} / {v[1]})" for k, v in r.data["differences"].items()) or "none") + "."
         for r in used
     ]  # fmt: skip

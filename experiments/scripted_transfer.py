@@ -132,10 +132,12 @@ class Strike:
         require(self.gain > 0, "gain", f"must be > 0 (the strike's speed per square root of a metre), got {self.gain}")
         require(-1.0 <= self.aim <= 1.0, "aim", f"must lie in [-1, 1] (corner to corner of the face), got {self.aim}")
         require(abs(self.offset) < PUCK_RADIUS, "offset",
-                f"must be smaller than the puck's radius {PUCK_RADIUS} m in size, or the strike misses; got {self.offset}")
-        require(FINGER_BOTTOM - PUCK_HALF_HEIGHT < self.height < FINGER_BOTTOM + PUCK_HALF_HEIGHT, "height",
-                f"must lie in ({FINGER_BOTTOM - PUCK_HALF_HEIGHT:.4f}, {FINGER_BOTTOM + PUCK_HALF_HEIGHT:.4f}) m, where the "
-                f"fingers reach the puck's side above the table; got {self.height}")  # fmt: skip
+                f"must be smaller than the puck's radius {PUCK_RADIUS} m in size, or the strike misses; "
+                f"got {self.offset}")
+        low, high = FINGER_BOTTOM - PUCK_HALF_HEIGHT, FINGER_BOTTOM + PUCK_HALF_HEIGHT
+        require(low < self.height < high, "height",
+                f"must lie in ({low:.4f}, {high:.4f}) m, where the fingers reach the puck's side above the table; "
+                f"got {self.height}")  # fmt: skip
 
 
 def strike(s: Strike, obs: jax.Array, goal: jax.Array) -> jax.Array:

@@ -179,7 +179,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True, help="folder of strike_family_original_cpu.json and the JSON")
     p.add_argument("--episodes", type=int, default=400, help="episodes per strike and row (default 400)")
     p.add_argument("--original-python", default=evaluate.DEFAULT_ORIGINAL_PYTHON,
-                   help="python of the side environment with gymnasium-robotics 1.4.2 (its assets are read)")  # fmt: skip
+                   help="the side environment's python (gymnasium-robotics 1.4.2; its assets are read)")  # fmt: skip
     args = p.parse_args()
     if not Path(args.original_python).is_file():
         p.error(f"--original-python {args.original_python} does not exist (make reference-venv builds it)")

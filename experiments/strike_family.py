@@ -192,7 +192,8 @@ def main() -> None:
         original = load_original(args.out)
         if original["first_seed"] != args.first_seed or original["episodes"] < args.episodes:
             p.error(f"{ORIGINAL_FILE} holds episodes from seed {original['first_seed']} on, "
-                    f"{original['episodes']} of them: play the original with these --first-seed / --episodes first")  # fmt: skip
+                    f"{original['episodes']} of them: play the original with these --first-seed / --episodes "
+                    "first")  # fmt: skip
         env = envs.make(TASK, impl=args.impl)
         start_xy = st.starts(TASK, seeds)[0]
         result.update(physics=env.physics, mujoco=mujoco.__version__, original_versions=original["versions"])
