@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.fetch import fidelity, model
+from envs.fetch import fidelity, model, visual
 from envs.fetch.env import TASKS, FetchConfig, FetchEnv
 from experiments import model_ablation, strike_family
 from experiments import scripted_transfer as st
@@ -189,7 +189,7 @@ def main() -> None:
     seeds = original["first_seed"] + np.arange(args.episodes)
     start_xy = st.starts(TASK, seeds)[0]
     envs_ = {label: FetchEnv(TASK, config, spec)
-             for label, (spec, config) in variants(model_ablation.original_assets(Path(args.original_python))).items()}
+             for label, (spec, config) in variants(visual.original_assets(Path(args.original_python))).items()}
     first = next(iter(envs_))
     result = {"engine": f"MuJoCo C {mujoco.__version__}", "original_versions": original["versions"],
               "episodes": args.episodes, "first_seed": int(seeds[0]),

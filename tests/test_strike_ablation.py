@@ -6,8 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs.fetch import fidelity, model
-from experiments import model_ablation as ma
+from envs.fetch import fidelity, model, visual
 from experiments import strike_ablation as sa
 from tests.conftest import reference
 from tests.test_evaluate import ORIGINAL_PYTHON
@@ -22,7 +21,7 @@ BOUND = 1e-3
 def rows() -> dict[str, model.FetchModel]:
     """The compiled models of the first row, ``MOVED``, the last step and this project's MJCF."""
     assert ORIGINAL_PYTHON.is_file(), f"{ORIGINAL_PYTHON} is missing: make reference-venv builds it"
-    found = sa.variants(ma.original_assets(ORIGINAL_PYTHON))
+    found = sa.variants(visual.original_assets(ORIGINAL_PYTHON))
     return {label: model.build(sa.XML, found[label][1].physics, found[label][1].gripper_extra_height, found[label][0])
             for label in (FIRST, MOVED, LAST, sa.OURS)}  # fmt: skip
 
