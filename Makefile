@@ -28,7 +28,8 @@ test-quick: install reference-venv
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
-# FetchPush until its first evaluation at 90% eval success (at most the preset's epochs); without a GPU at its
+# FetchPush until the mean of its last 3 evaluations is at 90% eval success (phes_jax.run --until-success, its
+# default --sustain; at most the preset's epochs); without a GPU at its
 # CPU schedule (experiments/presets/cpu.json, then cpu_FetchPush.json; docs/TRAINING.md), on a GPU at the preset's.
 run-push: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)

@@ -9,9 +9,11 @@ envs, U updates of batch B per cycle of N x 50 new transitions, C cycles per
 epoch (default ``--cycles``), ``--eval-episodes`` test episodes after every
 epoch, a buffer of ``--capacity`` transitions (E0's 1e6 by default). Every (point, seed) runs as one fresh ``phes_jax.run`` process with the
 compilation cache off (``experiments.bench_run.timed_run``) and
-``--until-success TARGET``, so the process ends after the first epoch whose
-evaluation reaches the target: its wall clock, compile included, is the time
-to the target. A run that has not reached it within ``--time-limit`` seconds
+``--until-success TARGET --sustain K``, so the process ends after the first
+epoch at which the mean of the last K evaluations reaches the target (K = 1:
+the first evaluation at it; rows written before K was recorded are K = 1):
+its wall clock, compile included, is the time to the target. A run that has
+not reached it within ``--time-limit`` seconds
 (or ``--max-env-steps``) records that it did not. Every run is then played
 for ``--transfer-episodes`` episodes on the project's env and on the original
 gymnasium-robotics env (``phes_jax.evaluate``, the side environment
@@ -89,7 +91,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
     steps_per_epoch = point["num_envs"] * EPISODE_STEPS * point["cycles_per_epoch"]
     epochs = math.ceil(args.max_env_steps / steps_per_epoch)
     argv = run_args(args.task, point, seed, args.eval_episodes, epochs, args.capacity)
-    argv += ["--until-success", str(args.target), "--time-limit", str(args.time_limit)]
+    argv += ["--until-success", str(args.target), "--sustain", str(args.sustain), "--time-limit", str(args.time_limit)]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "run"
         record = timed_run(argv, folder)
@@ -114,6 +116,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
         "seed": seed,
         "eval_episodes": args.eval_episodes,
         "target": args.target,
+        "sustain": args.sustain,
         "wall_s": record["wall_s"],
         "compile_s": summary["compile_s"],
         "sps_median": summary["sps_median"],
@@ -130,12 +133,14 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int) -> dict[
 
 
 def with_target(row: dict[str, Any]) -> dict[str, Any]:
-    """The row with what its curve says about the target: ``reached``, the ``epoch`` and ``env_steps`` of its first
-    evaluation at the target (the last epoch where none is), ``wall_to_target_s`` (the process's wall clock at that
+    """The row with what its curve says about the target: ``reached``, the ``epoch`` and ``env_steps`` of the first
+    evaluation at which the mean of the last ``sustain`` (``sustain_of``) reaches the target (the last epoch where
+    none does), ``wall_to_target_s`` (the process's wall clock at that
     epoch: the curve's training wall clock plus the start-up before it) and ``played_after_epoch`` (the run's last
     epoch, whose policy was played)."""
     curve = row["curve"]
-    hit = next((c for c in curve if report.reaches(c["success"], row["target"])), None)
+    index = report.first_sustained([c["success"] for c in curve], row["target"], sustain_of(row))
+    hit = None if index is None else curve[index]
     at = hit or curve[-1]
     start_up = row["wall_s"] - curve[-1]["wall_s"]
     return {
@@ -148,22 +153,28 @@ def with_target(row: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def sustain_of(row: dict[str, Any]) -> int:
+    """How many evaluations' mean a row's target counts (rows measured before it was recorded: 1)."""
+    return row.get("sustain", 1)
+
+
 def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of the rows, by schedule (envs, updates, batch, cycles, buffer) and seed: sampled per new
     transition, wall clock and env steps to the target, and the success of the policy played afterwards on both
     envs (that of the run's last epoch, which is later than the target's where the run went on), and the host (rows
     measured before runs recorded it: "not recorded")."""
-    header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "wall clock to target (s)",
+    header = ["envs x updates x batch x cycles", "buffer", "sampled / new", "seed", "target: mean of last",
+              "wall clock to target (s)",
               "env steps", "env steps/s", "played after epoch", "played: project", "played: original",
               "load at start / end", "host"]  # fmt: skip
     body = [
-        [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]),
+        [r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]), str(sustain_of(r)),
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", str(r["played_after_epoch"]), f"{r['played_mjx']:.2f}",
          f"{r['played_original']:.2f}",
          f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}", report.host_label(r)]
         for r in sorted(rows, key=lambda r: (r["num_envs"], r["updates_per_cycle"], r["batch_size"],
-                                             r["cycles_per_epoch"], r["capacity"], r["seed"]))
+                                             r["cycles_per_epoch"], r["capacity"], sustain_of(r), r["seed"]))
     ]  # fmt: skip
     return markdown_table(header, body)
 
@@ -176,6 +187,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--cycles", type=run.number(int, 1), default=10, help="cycles per epoch of points without C")
     p.add_argument("--seeds", type=run.number(int, 0), nargs="+", default=[0], help="seeds of every point")
     p.add_argument("--target", type=run.number(float, 0), default=0.9, help="eval success to reach (default 0.9)")
+    p.add_argument("--sustain", type=run.number(int, 1), default=run.SUSTAIN,
+                   help=f"the target counts the mean of this many latest evaluations (default {run.SUSTAIN})")
     p.add_argument("--eval-episodes", type=run.number(int, 1), default=50, help="test episodes per epoch (default 50)")
     p.add_argument("--time-limit", type=run.number(float, 1), default=600.0,
                    help="seconds a run may train before it counts as not reaching the target (default 600)")
@@ -197,8 +210,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     for point in points:
         for seed in args.seeds:
             row = measure(args, point, seed)
-            key = (row["point"], row["capacity"], row["seed"])
-            data["rows"] = [r for r in data["rows"] if (r["point"], r["capacity"], r["seed"]) != key] + [row]
+            key = (row["point"], row["capacity"], row["sustain"], row["seed"])
+            data["rows"] = [r for r in data["rows"]
+                            if (r["point"], r["capacity"], sustain_of(r), r["seed"]) != key] + [row]  # fmt: skip
             args.out.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(data, indent=1) + "\n")
             print(table([row]).splitlines()[-1], flush=True)

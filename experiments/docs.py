@@ -739,19 +739,22 @@ def to_target(
 def peers(ctx: Context, files: bool = True) -> str:
     """The project against Stable-Baselines3 on the same CPU: wall clock from process start to the first
     evaluation at 90% success, FetchReach and FetchPush; ``files=False``: without the file column."""
+    from experiments import cpu_schedule as sweep  # which evaluations a row's target counts
+
     rows: list[tuple[str, Record, list[str]]] = []
     shared: list[bool] = []  # each run's busy(): whether the table needs its note
     for r in ctx.records("cpu_schedule_*.json"):
-        by_point: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        by_point: dict[tuple[str, int, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
-            by_point.setdefault((row["point"], row["capacity"]), []).append(row)
-        for (point, capacity), runs in by_point.items():
+            by_point.setdefault((row["point"], row["capacity"], sweep.sustain_of(row)), []).append(row)
+        for (point, capacity, sustain), runs in by_point.items():
             if len(runs) >= 3:
                 busy_runs = [busy(x, r.data["cpu_count"]) for x in runs]
                 shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
                                   [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs], busy_runs)  # fmt: skip
                 what = f"phes_jax E0 ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
+                what += f", mean of the last {sustain} evaluations" if sustain > 1 else ""
                 rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
                                                  *cells]))  # fmt: skip
     for (name, task), records in sorted(peer_runs(ctx).items()):

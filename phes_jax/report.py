@@ -76,6 +76,17 @@ def reaches(success: Any, target: float = TARGET) -> Any:
     return np.asarray(success) >= target - ROUNDING
 
 
+def sustained(successes: Sequence[float], target: float = TARGET, window: int = 1) -> bool:
+    """Whether the mean of the last ``window`` eval successes reaches ``target`` (False while fewer are there)."""
+    return len(successes) >= window and bool(reaches(np.mean(np.asarray(successes[-window:])), target))
+
+
+def first_sustained(successes: Sequence[float], target: float = TARGET, window: int = 1) -> int | None:
+    """Index of the first eval success at which ``sustained`` holds (``window`` 1: the first at ``target``), or
+    None."""
+    return next((i for i in range(len(successes)) if sustained(successes[: i + 1], target, window)), None)
+
+
 def first_reaching(rows: Sequence[dict[str, Any]], key: str = SUCCESS, target: float = TARGET):
     """First epoch (and its env steps) at which the seed-mean of ``key`` is >= ``target``.
 
@@ -196,6 +207,7 @@ __all__ = [
     "bootstrap_ci",
     "by_epoch",
     "first_reaching",
+    "first_sustained",
     "host",
     "host_label",
     "plot_curves",
@@ -203,5 +215,6 @@ __all__ = [
     "success_keys",
     "success_label",
     "summarize",
+    "sustained",
     "write_summary",
 ]

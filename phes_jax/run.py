@@ -1,7 +1,8 @@
 """``python -m phes_jax.run``: train one experiment on one task; every output in one folder.
 
     python -m phes_jax.run --exp E0|E1|E2|E3|baselines --env FetchPush --num-envs 256 \\
-        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--stop-after N] [--time-limit SECONDS] [--until-success X] \\
+        --seeds 5 --epochs 50 --out runs/NAME [--resume] [--stop-after N] [--time-limit SECONDS] \\
+        [--until-success X [--sustain K]] \\
         [--sweep replay.alpha=0.4,0.6 ...] \\
         [--devices all|N] [--coordinator HOST:PORT --num-processes N --process-id I]
 
@@ -58,6 +59,9 @@ LOCK_FILE = ".lock"
 # the quantities a divergence is reported by, when several are non-finite at once
 CHECK_FIRST = (train.NONFINITE, "train/critic_loss", "train/actor_loss")
 # OpenAI baselines HER: 40 updates x 19 workers x 256 sampled per cycle of 19 x 2 x 50 new transitions
+# --until-success's default window: the mean of the last 3 evaluations, so that a run ends with a policy that plays
+# at the target rather than after one lucky evaluation
+SUSTAIN = 3
 BASELINES_REPLAY_RATIO = 40 * 19 * 256 / (19 * 2 * 50)
 DEFAULT_CACHE = Path.home() / ".cache" / "phes_jax" / "xla"
 # flag -> config key; each flag is the same as --set KEY=VALUE
@@ -219,8 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
         type=number(float, 0),
         default=None,
         metavar="X",
-        help="end the run (checkpoint, reports) after the first epoch whose eval success, the mean over the runs, "
-        "is at least X; config.epochs stays the most it trains (default: train every epoch)",
+        help="end the run (checkpoint, reports) after the first epoch at which the mean eval success of the "
+        "last --sustain evaluations (each the mean over the runs) is at least X, so that one lucky evaluation does "
+        "not end it; config.epochs stays the most it trains (default: train every epoch)",
+    )
+    p.add_argument(
+        "--sustain",
+        type=number(int, 1),
+        default=None,
+        metavar="K",
+        help=f"with --until-success: how many of the latest evaluations the mean is taken over, counting those "
+        f"before a --resume; 1: the first evaluation at X ends the run (default: {SUSTAIN})",
     )
     p.add_argument(
         "--time-limit",
@@ -371,6 +384,7 @@ class Plan:
       deadline: ``time.monotonic()`` by which the last epoch of this invocation is to end (``--time-limit``), or
         None: no limit.
       until_success: the eval success after which the run ends (``--until-success``), or None.
+      sustain: how many of the latest evaluations' mean must reach ``until_success`` (``--sustain``).
       lock: the run folder's lock (``hold_run_folder``), held while the plan lives; None for ``--dry-run`` and on
         processes other than 0.
     """
@@ -384,6 +398,7 @@ class Plan:
     last_epoch: int
     deadline: float | None = None
     until_success: float | None = None
+    sustain: int = 1
     lock: IO[str] | None = None
 
 
@@ -565,6 +580,9 @@ def prepare(args: argparse.Namespace) -> Plan:
       ValueError: (``ConfigError`` and the stages' own config errors) the first bad input.
     """
     deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
+    if args.sustain is not None and args.until_success is None:
+        raise cfg.ConfigError("--sustain goes with --until-success X: the evaluations whose mean must reach X")
+    sustain = SUSTAIN if args.sustain is None else args.sustain
     out = Path(args.out) if args.out else None
     saved_path = out / CONFIG_FILE if out else None
     saved = json.loads(saved_path.read_text()) if saved_path and saved_path.is_file() else None
@@ -604,7 +622,9 @@ def prepare(args: argparse.Namespace) -> Plan:
     resume_from = latest_epoch(out / "checkpoints") if args.resume else None
     last_epoch = config.epochs if args.stop_after is None else min(config.epochs, (resume_from or 0) + args.stop_after)
     lock = hold_run_folder(out, check_only=args.dry_run) if jax.process_index() == 0 else None
-    return Plan(config, trainer, out, resume_from, memory, progress, last_epoch, deadline, args.until_success, lock)
+    return Plan(
+        config, trainer, out, resume_from, memory, progress, last_epoch, deadline, args.until_success, sustain, lock
+    )
 
 
 def _point_dirs(plan: Plan) -> list[tuple[str, Path]]:
@@ -691,10 +711,12 @@ def execute(plan: Plan) -> int:
     logs = {label: runlog.MetricsLog(folder) for label, folder in points} if primary else {}
     checkpoints = Checkpoints(plan.out / "checkpoints")
     init, epoch_fn = train.batched(trainer)
-    start, wall_before, compile_before = 0, 0.0, 0.0
+    start, wall_before, compile_before, successes = 0, 0.0, 0.0, []
     if plan.resume_from is not None:
         state, meta = checkpoints.restore(plan.resume_from, train.abstract_state(trainer))
         start, wall_before, compile_before = plan.resume_from, float(meta["wall_s"]), float(meta["compile_s"])
+        # every epoch's mean eval success so far, for --sustain (a checkpoint written before it was kept: none)
+        successes = list(meta.get("successes", []))
         print(f"{PROG}: resuming {plan.out} after epoch {start}", file=sys.stderr)
     else:
         state = init(*train.run_inputs(trainer))
@@ -761,10 +783,13 @@ def execute(plan: Plan) -> int:
             log.append(_rows(metrics, epoch, p, config.seeds, timing))
         trained = epoch
         success = float(np.mean(metrics[report.SUCCESS]))
-        reached = plan.until_success is not None and bool(report.reaches(success, plan.until_success))
+        successes.append(success)
+        reached = plan.until_success is not None and report.sustained(successes, plan.until_success, plan.sustain)
         out_of_time = epoch < plan.last_epoch and not reached and _out_of_time(plan.deadline, slowest)
         if epoch % config.checkpoint_every == 0 or epoch == plan.last_epoch or out_of_time or reached:
-            checkpoints.save(epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s})
+            checkpoints.save(
+                epoch, state, {"wall_s": wall, "epoch": epoch, "compile_s": compile_s, "successes": successes}
+            )
             last_saved = epoch
             if primary:
                 _write_reports(plan, extra)
@@ -775,7 +800,12 @@ def execute(plan: Plan) -> int:
             plan.progress.advance(epoch * cycles)
         if out_of_time or reached:
             if reached and primary:
-                print(f"{PROG}: eval success {success:.3f} after epoch {epoch} (--until-success)", file=sys.stderr)
+                mean = np.mean(successes[-plan.sustain :])
+                print(
+                    f"{PROG}: mean eval success {mean:.3f} over the {plan.sustain} evaluation(s) up to epoch {epoch} "
+                    "(--until-success)",
+                    file=sys.stderr,
+                )
             break
     bar.close()
     for log in logs.values():

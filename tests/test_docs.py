@@ -229,6 +229,20 @@ def test_an_evaluation_of_45_in_50_episodes_reaches_90_percent_despite_float32_r
     assert row["wall_to_target_s"] == pytest.approx(25.0)  # 20 s of training and the 5 s before the first epoch
     missed = cpu_schedule.with_target({"target": 0.95, "wall_s": 35.0, "curve": curve})
     assert (missed["reached"], missed["wall_to_target_s"], missed["epoch"]) == (False, None, 3)
+    # sustained: the mean of the last 2 first reaches 0.9 at epoch 3 ((0.9 + 0.92) / 2), not at epoch 2
+    row = cpu_schedule.with_target({"target": 0.9, "sustain": 2, "wall_s": 35.0, "curve": curve})
+    assert (row["reached"], row["epoch"]) == (True, 3) and row["wall_to_target_s"] == pytest.approx(35.0)
+    assert cpu_schedule.with_target({"target": 0.9, "sustain": 3, "wall_s": 35.0, "curve": curve})["reached"] is False
+
+
+def test_a_sustained_success_is_the_mean_of_the_last_evaluations_once_there_are_enough():
+    values = [0.2, 0.95, 0.7, 0.9, 0.95, 0.92]  # one lucky evaluation at epoch 2
+    assert run_report.first_sustained(values, 0.9, 1) == 1
+    assert run_report.first_sustained(values, 0.9, 2) == 4  # (0.9 + 0.95) / 2; (0.95 + 0.7) / 2 is not
+    assert run_report.first_sustained(values, 0.9, 3) == 5
+    assert run_report.first_sustained(values, 0.96, 1) is None
+    # fewer evaluations than the window: not yet, however good they are
+    assert not run_report.sustained([1.0, 1.0], 0.9, 3) and run_report.sustained([0.5, 1.0, 1.0, 1.0], 0.9, 3)
 
 
 def test_a_network_is_described_by_its_widths_and_a_split_one_half_by_half():

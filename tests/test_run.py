@@ -64,6 +64,8 @@ def error_line(capsys, argv):
         (["--set", "env.max_stepp=0.2"], "max_stepp"),
         (["--time-limit", "0.5"], "argument --time-limit: expected a number >= 1, got '0.5'"),
         (["--until-success", "-0.1"], "argument --until-success: expected a number >= 0, got '-0.1'"),
+        (["--sustain", "2"], "--sustain goes with --until-success"),
+        (["--until-success", "0.9", "--sustain", "0"], "argument --sustain: expected an integer >= 1, got '0'"),
         (["--resume"], "--resume needs --out"),
         (["--stop-after", "0"], "argument --stop-after: expected an integer >= 1, got '0'"),
         (["--out", "/proc/x"], "--out /proc/x cannot be written"),
@@ -339,13 +341,15 @@ def test_time_limit_pauses_after_the_epoch_that_ran_out_and_until_success_ends_t
     assert "stopped after epoch 1 of 6 (--time-limit)" in paused.stderr and "final eval success" not in paused.stderr
     assert {r["epoch"] for r in runlog.read_rows(out)} == {1}
     assert saved_epochs(out / "checkpoints") == [1]
-    # every eval success is >= 0: the resumed run ends after its first epoch, as a finished run
+    # every eval success is >= 0: the mean of the last 2 (epoch 1's, kept with its checkpoint, and epoch 2's)
+    # ends the resumed run after its first epoch, as a finished run
     ended = subprocess.run(
-        cli(out, "--resume", "--until-success", "0", cache=cache), capture_output=True, text=True, cwd=tmp_path,
-        env=FAST_ENV, timeout=600,
+        cli(out, "--resume", "--until-success", "0", "--sustain", "2", cache=cache), capture_output=True, text=True,
+        cwd=tmp_path, env=FAST_ENV, timeout=600,
     )  # fmt: skip
     assert ended.returncode == 0, ended.stderr[-3000:]
-    assert "after epoch 2 (--until-success)" in ended.stderr and "final eval success" in ended.stderr
+    assert "over the 2 evaluation(s) up to epoch 2 (--until-success)" in ended.stderr
+    assert "final eval success" in ended.stderr
     assert saved_epochs(out / "checkpoints") == [1, 2]
     rows = runlog.read_rows(out)
     assert {r["epoch"] for r in rows} == {1, 2}
