@@ -23,6 +23,9 @@ records the host and the load average before and after. Variants:
   directly from the goal coordinates (``fold_goal_projection``);
 * ``attn_matched_affine``: as ``attn_matched`` with the attention's per-sample products
   as 2-D matmuls with parameter-only matrices (``attention_impl="affine"``);
+* ``attn_matched_affine_flatten`` / ``attn_matched_affine_query``: as ``attn_matched_affine`` with the
+  state tokens concatenated (``pooling="flatten"``) or pooled by a learned query (``"query"``), each with
+  its own size-matched head (the attention-design screen's ``flatten`` and ``query-pool``);
 * ``attn_matched_goaltok``: as ``attn_matched`` plus a whole-goal token (4 goal tokens);
 * ``attn_matched_bcast``: as ``attn_matched`` with the attention contractions as
   fused elementwise products and sums instead of batched matmuls (``attention_impl``);
@@ -75,11 +78,15 @@ VARIANTS = {
     "attn_matched_fold": _matched(fold_goal_projection=True),
     "attn_matched_bcast": _matched(attention_impl="broadcast"),
     "attn_matched_affine": _matched(attention_impl="affine"),
+    "attn_matched_affine_flatten": _matched(attention_impl="affine", pooling="flatten"),
+    "attn_matched_affine_query": _matched(attention_impl="affine", pooling="query"),
     "attn_e32_matched": _matched(embed_dim=32, ff_dim=64),
     "attn_matched_goaltok": _matched(goal_tokens="coordinates+goal"),
 }
 # --small keeps one variant per code path (the others compile the same code at other sizes).
-SMALL_VARIANTS = ("mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast", "attn_matched_affine")
+SMALL_VARIANTS = (
+    "mlp", "attn_matched", "attn_matched_fold", "attn_matched_bcast", "attn_matched_affine", "attn_matched_affine_query"
+)
 
 
 def variants(sizes: dict, names: tuple[str, ...]) -> dict[str, networks.NetworkConfig]:
@@ -192,7 +199,7 @@ def table(result: dict) -> str:
     lines = [
         f"{result['device_kind']} ({result['platform']}), jax {result['jax']}, {result['env']}, ms per update; "
         "time per FLOP (XLA's cost analysis) against the MLP's",
-        f"{'variant':22s} {'params':>8s} {'batch':>6s} {'measure':>7s} {'ms':>8s} {'/mlp':>6s} {'MFLOP':>8s} "
+        f"{'variant':28s} {'params':>8s} {'batch':>6s} {'measure':>7s} {'ms':>8s} {'/mlp':>6s} {'MFLOP':>8s} "
         f"{'ms/FLOP /mlp':>12s}",
     ]
     for (name, batch, measure), r in sorted(rows.items(), key=lambda kv: (kv[0][2], kv[0][1])):
@@ -201,7 +208,7 @@ def table(result: dict) -> str:
         per_flop = f"{per_flop_ratio(r, mlp):12.2f}" if mlp else f"{'-':>12s}"
         params = result["variants"][name]["params"]["total"]
         lines.append(
-            f"{name:22s} {params:8d} {batch:6d} {measure:>7s} {r['ms_per_update']:8.3f} {ratio} "
+            f"{name:28s} {params:8d} {batch:6d} {measure:>7s} {r['ms_per_update']:8.3f} {ratio} "
             f"{r['mflop_per_update']:8.1f} {per_flop}"
         )
     return "\n".join(lines)
@@ -273,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
         for name, r in time_side_by_side(timed, steps, repeats).items():
             result["results"].append({"variant": name, "batch": batch, "measure": measure, **r})
             print(
-                f"{name:22s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
+                f"{name:28s} batch {batch:5d} {measure:6s} {r['ms_per_update']:8.3f} ms "
                 f"(compile {r['compile_s']:.1f} s)",
                 flush=True,
             )

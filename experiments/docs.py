@@ -381,12 +381,15 @@ def replay_costs(ctx: Context) -> str:
 
 
 def network_text(network: dict[str, Any]) -> str:
-    """A network config in a few words: kind and widths (of a split kind: each half's)."""
+    """A network config in a few words: kind, widths, a pooling other than the mean (of a split kind: each half's)."""
     config = networks.NetworkConfig(**network)
 
     def text(c: networks.NetworkConfig) -> str:
         head = f"{c.layers} x {c.hidden}"
-        return f"mlp {head}" if c.kind == "mlp" else f"attention, embed {c.embed_dim}, {c.heads} heads, head {head}"
+        if c.kind == "mlp":
+            return f"mlp {head}"
+        pooling = "" if c.pooling == "mean" else f", {c.pooling} pooling"
+        return f"attention, embed {c.embed_dim}, {c.heads} heads{pooling}, head {head}"
 
     if config.kind not in networks.SPLIT_KINDS:
         return text(config)

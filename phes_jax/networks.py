@@ -94,8 +94,10 @@ class NetworkConfig:
         (batched matmuls), ``"broadcast"`` (elementwise products and sums,
         which the compiler can fuse with the softmax) or ``"affine"`` (the goal
         tokens' keys and values are affine in the goal, so the per-sample
-        products become 2-D matmuls with parameter-only matrices:
-        ``affine_attention``; the fastest on a CPU, docs/BENCHMARKS.md).
+        products become 2-D matmuls with parameter-only matrices, into which
+        the query and output projections are folded: ``affine_attention``;
+        ``pooling="query"`` folds its keys, values and output alike,
+        ``QueryPool``; the same parameters; the fastest on a CPU, docs/BENCHMARKS.md).
       norm: where each block's layer norms sit: ``"post"`` (after each residual
         sum, the first design), ``"pre"`` (on the input of the attention's
         queries and of the feed-forward, residuals unnormalised, one layer norm
@@ -182,40 +184,70 @@ def goal_basis(goal_size: int) -> jax.Array:
     return jnp.concatenate([jnp.zeros((1, goal_size)), jnp.eye(goal_size)])
 
 
-def affine_attention(q: jax.Array, kv_basis: jax.Array, goal: jax.Array, heads: int) -> tuple[jax.Array, jax.Array]:
-    """Multi-head attention of the state tokens over goal tokens whose keys and values are affine in the goal.
+def affine_attention(
+    x: jax.Array,
+    q_proj: tuple[jax.Array, jax.Array],
+    kv_basis: jax.Array,
+    goal: jax.Array,
+    heads: int,
+    out_proj: tuple[jax.Array, jax.Array],
+) -> tuple[jax.Array, jax.Array]:
+    """Multi-head attention of the state tokens over goal tokens whose keys and values are affine in the goal,
+    with its query and output projections.
 
     Every goal token's keys and values are an affine function of the goal (a linear embedding of the goal,
     then a linear projection), ``kv[g] = c[g] + sum_j goal[j] A[j, g]``; ``kv_basis`` holds that function at
     the zero goal (``c``) and at each unit goal (``c + A[j]``). The per-sample products of the attention then
     become 2-D matmuls with parameter-only matrices: the logits are ``sum_j goal_ext[j] (q @ MK_j)`` and the
-    output ``(weights * goal_ext) @ MV`` (``goal_ext = [1, goal]``), the same function as the ``einsum`` form.
+    output ``(weights * goal_ext) @ MV`` (``goal_ext = [1, goal]``). The query projection ``q = x @ Wq + bq``
+    is folded into ``MK`` and the output projection into ``MV`` (``Wq @ MK``, ``MV @ Wo``: parameter-only
+    products), so neither is applied to the tokens. The same function as the ``einsum`` form.
 
     Args:
-      q: ``[..., S, E]`` queries of the state tokens.
+      x: ``[..., S, E]`` the input of the query projection (the state tokens, or their layer norm).
+      q_proj: ``(kernel [E, E], bias [E])`` of the query projection.
       kv_basis: ``[goal_size + 1, G, 2E]`` keys and values of the goal tokens of ``goal_basis``.
       goal: ``[..., goal_size]`` the normalised goal.
       heads: attention heads (dividing ``E``).
+      out_proj: ``(kernel [E, E], bias [E])`` of the output projection.
 
     Returns:
-      ``(weights [..., heads, S, G], attended [..., S, E])``.
+      ``(weights [..., heads, S, G], out [..., S, E])``: ``out`` is the output projection of the attended values.
     """
-    e = q.shape[-1]
+    (wq, bq), (wo, bo) = q_proj, out_proj
+    e = wq.shape[-1]
     d = e // heads
     n_basis, n_goal = kv_basis.shape[:2]
     coef = jnp.concatenate([kv_basis[:1], kv_basis[1:] - kv_basis[:1]])  # [J + 1, G, 2E]: c, then A[j]
     goal_ext = jnp.concatenate([jnp.ones((*goal.shape[:-1], 1), goal.dtype), goal], -1)  # [..., J + 1]
-    eye = jnp.eye(heads, dtype=q.dtype)
     keys = coef[..., :e].reshape(n_basis, n_goal, heads, d)
     values = coef[..., e:].reshape(n_basis, n_goal, heads, d)
-    mk = jnp.einsum("jghd,hk->hdjgk", keys, eye).reshape(e, n_basis * n_goal * heads)
-    mv = jnp.einsum("jghd,hk->jghkd", values, eye).reshape(n_basis * n_goal * heads, e)
-    parts = (q.reshape(-1, e) @ mk).reshape(*q.shape[:-1], n_basis, n_goal, heads)
+    mk = jnp.einsum("ihd,jghd->ijgh", wq.reshape(-1, heads, d), keys).reshape(wq.shape[0], -1)
+    bk = jnp.einsum("hd,jghd->jgh", bq.reshape(heads, d), keys).reshape(-1)
+    mv = jnp.einsum("jghd,hdo->jgho", values, wo.reshape(heads, d, -1)).reshape(-1, wo.shape[-1])
+    parts = (x.reshape(-1, x.shape[-1]) @ mk + bk).reshape(*x.shape[:-1], n_basis, n_goal, heads)
     logits = jnp.sum(parts * goal_ext[..., None, :, None, None], -3)  # [..., S, G, H]
     weights = jax.nn.softmax(logits * d**-0.5, axis=-2)
     spread = weights[..., None, :, :] * goal_ext[..., None, :, None, None]  # [..., S, J + 1, G, H]
-    attended = (spread.reshape(-1, n_basis * n_goal * heads) @ mv).reshape(q.shape)
-    return jnp.moveaxis(weights, -1, -3), attended
+    out = spread.reshape(-1, n_basis * n_goal * heads) @ mv + bo
+    return jnp.moveaxis(weights, -1, -3), out.reshape(*x.shape[:-1], wo.shape[-1])
+
+
+class DenseParams(nn.Module):
+    """The parameters of an ``nn.Dense(features, kernel_init=xavier_uniform)`` of the same name, unapplied.
+
+    The same names (``kernel [in_features, features]``, ``bias [features]``), shapes, initialisers and initial
+    values, so parameters and checkpoints of either load in the other; for a map that is folded into a
+    parameter-only matrix instead of applied to the activations.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, in_features: int) -> tuple[jax.Array, jax.Array]:
+        """``(kernel, bias)``."""
+        kernel = self.param("kernel", _xavier, (in_features, self.features), jnp.float32)
+        return kernel, self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
 
 
 class MLP(nn.Module):
@@ -311,13 +343,13 @@ class CrossAttentionBlock(nn.Module):
             kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), goal_tokens)
         pre = cfg.norm == "pre"
         q_in = tokenwise(nn.LayerNorm(name="ln_attn"), x) if pre else x
-        q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), q_in)
         if affine:
-            weights, attended = affine_attention(q, kv, goal, h)
+            q_proj, out_proj = DenseParams(e, name="q")(e), DenseParams(e, name="out")(e)
+            weights, update = affine_attention(q_in, q_proj, kv, goal, h, out_proj)
         else:
             k = kv[..., :e].reshape(*kv.shape[:-1], h, e // h)
             v = kv[..., e:].reshape(*kv.shape[:-1], h, e // h)
-            q = q.reshape(*x.shape[:-1], h, e // h)
+            q = tokenwise(nn.Dense(e, kernel_init=_xavier, name="q"), q_in).reshape(*x.shape[:-1], h, e // h)
             if cfg.attention_impl == "einsum":
                 logits = jnp.einsum("...shd,...ghd->...hsg", q, k)
             else:  # [..., S, 1, H, d] * [..., 1, G, H, d] summed over d -> [..., H, S, G]
@@ -328,9 +360,9 @@ class CrossAttentionBlock(nn.Module):
             else:  # [..., S, G, H, 1] * [..., 1, G, H, d] summed over G -> [..., S, H, d]
                 w = jnp.moveaxis(weights, -3, -1)
                 attended = jnp.sum(w[..., None] * v[..., None, :, :, :], -3)
+            update = tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended.reshape(x.shape))
         self.sow("intermediates", "attention_weights", weights)
-        attended = attended.reshape(x.shape)
-        x = x + tokenwise(nn.Dense(e, kernel_init=_xavier, name="out"), attended)
+        x = x + update
         if cfg.norm == "post":
             x = tokenwise(nn.LayerNorm(name="ln_attn"), x)
         ff_in = tokenwise(nn.LayerNorm(name="ln_ff"), x) if pre else x
@@ -364,30 +396,47 @@ class CrossAttentionFusion(nn.Module):
         if cfg.pooling == "flatten":
             return x.reshape(*x.shape[:-2], -1)
         if cfg.pooling == "query":
-            return QueryPool(cfg.heads, name="pool")(x)
+            return QueryPool(cfg.heads, cfg.attention_impl == "affine", name="pool")(x)
         return jnp.mean(x, axis=-2)
 
 
 class QueryPool(nn.Module):
     """One learned query's multi-head attention over the tokens ``[..., S, E] -> [..., E]``.
 
-    Sows its weights ``[..., heads, S]`` into ``intermediates/pool_weights``.
+    With ``affine`` (``attention_impl="affine"``) the keys, values and output projection are never applied to
+    the tokens: the scores are ``x @ (Wk_h query_h)``, the pooled value of head ``h`` is
+    ``(sum_s w[s, h] x[s]) @ Wv_h + bv_h`` (the weights sum to 1), and the value and output projections are one
+    parameter-only matrix; the same function and parameters as the plain form. Sows its weights
+    ``[..., heads, S]`` into ``intermediates/pool_weights``.
     """
 
     heads: int
+    affine: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         e = x.shape[-1]
         d = e // self.heads
         query = self.param("query", _type_init, (self.heads, d))
-        kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), x)
-        k = kv[..., :e].reshape(*x.shape[:-1], self.heads, d)
-        v = kv[..., e:].reshape(*x.shape[:-1], self.heads, d)
-        weights = jax.nn.softmax(jnp.sum(k * query, -1) * d**-0.5, axis=-2)  # [..., S, H]
+        if self.affine:
+            (w_kv, b_kv), (w_out, b_out) = DenseParams(2 * e, name="kv")(e), DenseParams(e, name="out")(e)
+            w_k, w_v = w_kv[:, :e].reshape(e, self.heads, d), w_kv[:, e:].reshape(e, self.heads, d)
+            score = jnp.einsum("ihd,hd->ih", w_k, query)  # [E, H]: each head's keys composed with its query
+            scores = (x.reshape(-1, e) @ score).reshape(*x.shape[:-1], self.heads)
+            scores = scores + jnp.sum(b_kv[:e].reshape(self.heads, d) * query, -1)
+            weights = jax.nn.softmax(scores * d**-0.5, axis=-2)  # [..., S, H]
+            read = jnp.sum(weights[..., None] * x[..., :, None, :], axis=-3)  # [..., H, E]: sum_s w[s, h] x[s]
+            m = jnp.einsum("ihd,hdo->hio", w_v, w_out.reshape(self.heads, d, e)).reshape(self.heads * e, e)
+            pooled = read.reshape(*x.shape[:-2], self.heads * e) @ m + (b_kv[e:] @ w_out + b_out)
+        else:
+            kv = tokenwise(nn.Dense(2 * e, kernel_init=_xavier, name="kv"), x)
+            k = kv[..., :e].reshape(*x.shape[:-1], self.heads, d)
+            v = kv[..., e:].reshape(*x.shape[:-1], self.heads, d)
+            weights = jax.nn.softmax(jnp.sum(k * query, -1) * d**-0.5, axis=-2)  # [..., S, H]
+            attended = jnp.sum(weights[..., None] * v, axis=-3).reshape(*x.shape[:-2], e)
+            pooled = nn.Dense(e, kernel_init=_xavier, name="out")(attended)
         self.sow("intermediates", "pool_weights", jnp.moveaxis(weights, -1, -2))
-        pooled = jnp.sum(weights[..., None] * v, axis=-3).reshape(*x.shape[:-2], e)
-        return nn.Dense(e, kernel_init=_xavier, name="out")(pooled)
+        return pooled
 
 
 class ConcatActor(nn.Module):

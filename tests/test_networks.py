@@ -274,29 +274,48 @@ def test_attention_weights_are_distributions_that_follow_the_goal(config):
         assert float(jnp.max(jnp.abs(w_other - w))) > 1e-2
 
 
-@pytest.mark.parametrize(
-    "changes",
-    [
-        {"attention_impl": "broadcast"},
-        {"attention_impl": "affine"},
-        {"attention_impl": "affine", "goal_tokens": "coordinates+goal", "attn_layers": 2},
-        {"attention_impl": "affine", "fold_goal_projection": True},
-    ],
-    ids=["broadcast", "affine", "affine-goal-token", "affine-folded"],
-)
+def _perturbed(params, scale=0.1):
+    """``params`` plus noise: every bias non-zero, so that a dropped bias term of a folded map shows."""
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(7), len(leaves))
+    return jax.tree.unflatten(tree, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+
+
+IMPLEMENTATIONS = {
+    "broadcast": {"attention_impl": "broadcast"},
+    "affine": {"attention_impl": "affine"},
+    "affine-goal-token": {"attention_impl": "affine", "goal_tokens": "coordinates+goal", "attn_layers": 2},
+    "affine-folded": {"attention_impl": "affine", "fold_goal_projection": True},
+    "affine-pre-norm": {"attention_impl": "affine", "norm": "pre", "attn_layers": 2},
+    "affine-flatten": {"attention_impl": "affine", "pooling": "flatten"},
+    "affine-query-pool": {"attention_impl": "affine", "pooling": "query"},
+}
+
+
+@pytest.mark.parametrize("changes", IMPLEMENTATIONS.values(), ids=IMPLEMENTATIONS.keys())
 def test_attention_implementations_compute_the_same_function(changes):
+    """Same parameters (names, shapes, initial values), outputs, attention weights and critic gradients as einsum."""
     same = {k: v for k, v in changes.items() if k != "attention_impl"}
-    nets, (actor_p, critic_p) = _build(dataclasses.replace(SMALL_ATTENTION, **same))
-    other = N.make_networks(dataclasses.replace(SMALL_ATTENTION, **changes), **FETCH)
+    nets, params = _build(dataclasses.replace(SMALL_ATTENTION, **same))
+    other, other_params = _build(dataclasses.replace(SMALL_ATTENTION, **changes))
+    assert jax.tree.structure(other_params) == jax.tree.structure(params)
+    for got, expected in zip(jax.tree.leaves(other_params), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(got, expected)
+    actor_p, critic_p = _perturbed(params)
     obs, goal, action = _inputs(FETCH, scale=2.0)
-    expected = _weights(nets.actor, actor_p, obs, goal)
-    np.testing.assert_allclose(_weights(other.actor, actor_p, obs, goal), expected, atol=1e-6)
+    np.testing.assert_allclose(_weights(other.actor, actor_p, obs, goal), _weights(nets.actor, actor_p, obs, goal),
+                               atol=1e-6)  # fmt: skip
     np.testing.assert_allclose(
-        _jit(other.critic)(critic_p, obs, goal, action),
-        _jit(nets.critic)(critic_p, obs, goal, action),
-        rtol=1e-5,
-        atol=1e-6,
+        _jit(other.actor)(actor_p, obs, goal), _jit(nets.actor)(actor_p, obs, goal), rtol=1e-5, atol=1e-6
     )
+    q, expected_q = _jit(other.critic)(critic_p, obs, goal, action), _jit(nets.critic)(critic_p, obs, goal, action)
+    np.testing.assert_allclose(q, expected_q, rtol=1e-5, atol=1e-5 * float(jnp.max(jnp.abs(expected_q))))
+    grads = [
+        jax.jit(jax.grad(lambda p, m=m: jnp.sum(jnp.sin(m.apply(p, obs, goal, action)))))(critic_p)
+        for m in (other.critic, nets.critic)
+    ]
+    for got, expected in zip(jax.tree.leaves(grads[0]), jax.tree.leaves(grads[1])):
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(expected))))
 
 
 def test_attention_weights_of_an_mlp_is_an_error():
