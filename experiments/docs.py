@@ -700,7 +700,7 @@ def policy_transfer(ctx: Context) -> str:
 
 
 def cpu_schedule(ctx: Context) -> str:
-    """The CPU schedule sweep: wall clock and env steps to 90% of E0 per schedule (``experiments.cpu_schedule``)."""
+    """The CPU schedule sweep: wall clock and env steps to 90% per experiment and schedule (``experiments.cpu_schedule``)."""
     from experiments import cpu_schedule as sweep  # its table
 
     rows = []
@@ -747,16 +747,16 @@ def peers(ctx: Context, files: bool = True) -> str:
     rows: list[tuple[str, Record, list[str]]] = []
     shared: list[bool] = []  # each run's busy(): whether the table needs its note
     for r in ctx.records("cpu_schedule_*.json"):
-        by_point: dict[tuple[str, int, int], list[dict[str, Any]]] = {}
+        by_point: dict[tuple[str, str, int, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
-            by_point.setdefault((row["point"], row["capacity"], sweep.sustain_of(row)), []).append(row)
-        for (point, capacity, sustain), runs in by_point.items():
+            by_point.setdefault((sweep.method(row), row["point"], row["capacity"], sweep.sustain_of(row)), []).append(row)
+        for (exp, point, capacity, sustain), runs in by_point.items():
             if len(runs) >= 3:
                 busy_runs = [busy(x, r.data["cpu_count"]) for x in runs]
                 shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
                                   [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs], busy_runs)  # fmt: skip
-                what = f"phes_jax E0 ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
+                what = f"phes_jax {exp} ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
                 what += f", mean of the last {sustain} evaluations" if sustain > 1 else ""
                 rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
                                                  *cells]))  # fmt: skip

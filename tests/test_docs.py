@@ -235,6 +235,25 @@ def test_an_evaluation_of_45_in_50_episodes_reaches_90_percent_despite_float32_r
     assert cpu_schedule.with_target({"target": 0.9, "sustain": 3, "wall_s": 35.0, "curve": curve})["reached"] is False
 
 
+def test_a_schedule_sweep_of_e1_runs_every_priority_pair_and_keeps_its_rows_apart_from_e0s():
+    pairs = cpu_schedule.priorities("E1", [0.6, 0.8], [0.4])
+    assert pairs == [{"alpha": 0.6, "beta0": 0.4}, {"alpha": 0.8, "beta0": 0.4}]
+    assert cpu_schedule.priorities("E1", None, None) == [{}] and cpu_schedule.priorities("E0", None, None) == [{}]
+    with pytest.raises(SystemExit, match="--exp E1"):
+        cpu_schedule.priorities("E0", [0.6], None)  # E0's uniform sampler would ignore it silently
+    point = cpu_schedule.parse_point("16x40x256", 10)
+    argv = cpu_schedule.run_args("FetchPush", point, 1, 50, 100, 100_000, "E1", pairs[1])
+    assert argv[argv.index("--exp") + 1] == "E1"
+    sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+    assert sets == ["replay.capacity=100000", "replay.alpha=0.8", "replay.beta0=0.4"]
+    assert "replay.alpha" not in " ".join(cpu_schedule.run_args("FetchPush", point, 1, 50, 100))
+    # an old row (no "exp") is E0's; E1 rows at other exponents, and E0's, are other keys, so none replaces another
+    base = {"point": "16x40x256x10", "capacity": 100_000, "sustain": 3, "seed": 0}
+    rows = [base, {**base, "exp": "E1", "alpha": 0.6, "beta0": 0.4}, {**base, "exp": "E1", "alpha": 0.8, "beta0": 0.4}]
+    assert [cpu_schedule.method(r) for r in rows] == ["E0", "E1 (alpha 0.6, beta0 0.4)", "E1 (alpha 0.8, beta0 0.4)"]
+    assert len({cpu_schedule.key(r) for r in rows}) == 3 and cpu_schedule.key({**base, "exp": "E0"}) == cpu_schedule.key(base)
+
+
 def test_a_sustained_success_is_the_mean_of_the_last_evaluations_once_there_are_enough():
     values = [0.2, 0.95, 0.7, 0.9, 0.95, 0.92]  # one lucky evaluation at epoch 2
     assert run_report.first_sustained(values, 0.9, 1) == 1
