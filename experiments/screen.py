@@ -15,7 +15,10 @@ docs/ABLATION.md ("The attention-design screen") wrote down before the first run
    designs whose every seed scores at least ``LEARNS``; if none does, none is chosen.
 
 The rule's state is printed as it stands: which designs are owed which seeds,
-and the choice once every stage-2 seed is in.
+and the choice once no owed run can change it: a design with a seed under
+``LEARNS`` is out whatever its other seeds score, so the choice is made once
+every stage-2 design still in has all its seeds (the owed seeds of the designs
+out are listed too: they complete stage 2's table).
 
 Not every control is a design: E0's (``exp`` E0) are references, and a control
 of a split kind (``network.kind`` in ``networks.SPLIT_KINDS``: attention in one
@@ -155,15 +158,17 @@ class Decision:
 
     Attributes:
       stage2: the designs that go on to seeds 1-2 (empty while stage 1 is incomplete).
-      owed: ``(design, seed)`` runs the rule still needs.
-      chosen: the chosen design; None while runs are owed or when none learns.
-      none_learns: every stage-2 seed is in and no design has every seed at ``LEARNS`` or above.
+      owed: ``(design, seed)`` runs the rule still asks for.
+      chosen: the chosen design; None while an owed run could change it, or when none learns.
+      none_learns: no owed run can change it, and no design has every seed at ``LEARNS`` or above.
+      out: the stage-2 designs with a seed under ``LEARNS``: not chosen whatever their owed seeds score.
     """
 
     stage2: list[str]
     owed: list[tuple[str, int]]
     chosen: str | None
     none_learns: bool
+    out: tuple[str, ...] = ()
 
 
 def decide(designs: Sequence[str], results: dict[str, dict[int, SeedResult]]) -> Decision:
@@ -173,13 +178,14 @@ def decide(designs: Sequence[str], results: dict[str, dict[int, SeedResult]]) ->
         return Decision([], missing, None, False)
     chosen_from = stage2({d: results[d][0] for d in designs})
     owed = [(d, s) for d in chosen_from for s in STAGE2_SEEDS if s not in results[d]]
-    if owed:
-        return Decision(chosen_from, owed, None, False)
-    learned = [d for d in chosen_from if all(results[d][s].score >= LEARNS for s in STAGE2_SEEDS)]
+    out = tuple(d for d in chosen_from if any(r.score < LEARNS for r in results[d].values()))
+    if any(d not in out for d, _ in owed):  # a design still in has seeds to come: they can change the choice
+        return Decision(chosen_from, owed, None, False, out)
+    learned = [d for d in chosen_from if d not in out]  # every seed in, each at LEARNS or above
     if not learned:
-        return Decision(chosen_from, [], None, True)
+        return Decision(chosen_from, owed, None, True, out)
     best = max(learned, key=lambda d: np.mean([results[d][s].score for s in STAGE2_SEEDS]))
-    return Decision(chosen_from, [], best, False)
+    return Decision(chosen_from, owed, best, False, out)
 
 
 def _epoch(n: int | None) -> str:
@@ -321,18 +327,31 @@ def build(results_dir: Path, grid: ablation.Grid) -> str:
         lines.append("")
         if decision.owed:
             lines.append("Owed: " + ", ".join(f"{d} seed {s}" for d, s in decision.owed) + ".")
-        elif decision.none_learns:
+            lines.append("")
+        if decision.out:
+            low = {d: min(results[d], key=lambda s: results[d][s].score) for d in decision.out}
+            lines.append(
+                f"Out (a seed under {LEARNS}, whatever the others score): "
+                + ", ".join(f"{d} (seed {s}: {results[d][s].score:.3f})" for d, s in low.items())
+                + (", so their owed seeds cannot change the decision." if decision.chosen or decision.none_learns
+                   else ".")
+            )
+            lines.append("")
+        if decision.none_learns:
             lines.append(
                 f"No stage-2 design scores at least {LEARNS} on every seed: no design learns FetchPush with "
                 "uniform HER at this schedule, and the first design stays E2/E3's network."
             )
-        else:
-            means = {d: np.mean([results[d][s].score for s in STAGE2_SEEDS]) for d in decision.stage2}
+        elif decision.chosen:
+            means = {d: np.mean([results[d][s].score for s in STAGE2_SEEDS]) for d in decision.stage2
+                     if d not in decision.out}  # fmt: skip
+            others = ", ".join(f"{d} {m:.3f}" for d, m in means.items() if d != decision.chosen)
             lines.append(
-                f"Chosen: **{decision.chosen}** (mean score {means[decision.chosen]:.3f} over seeds 0-2; "
-                + ", ".join(f"{d} {m:.3f}" for d, m in means.items() if d != decision.chosen)
-                + ")."
+                f"Chosen: **{decision.chosen}** (mean score {means[decision.chosen]:.3f} over seeds 0-2, every seed "
+                f"at {LEARNS} or above{'; ' + others if others else ''})."
             )
+        while lines[-1] == "":
+            lines.pop()
     text = "\n".join(lines) + "\n"
     results_dir.mkdir(parents=True, exist_ok=True)
     (results_dir / SCREEN).write_text(text)

@@ -42,7 +42,7 @@ def test_the_screen_has_six_or_more_designs_and_the_e0_reference():
 @pytest.mark.parametrize("job", DESIGNS, ids=[j.name for j in DESIGNS])
 def test_each_design_is_size_matched_to_e0_and_uses_uniform_her(job):
     config = ablation.resolve(job)
-    e0 = next(j for j in ablation.jobs(SCREEN) if j.name == "E0")
+    e0 = next(j for j in ablation.jobs(SCREEN) if (j.name, j.seed) == ("E0", job.seed))
     assert config.network.kind == "attention" and config.replay.kind == "her"
     reference = _params(ablation.resolve(e0).network)
     assert abs(_params(config.network) - reference) <= 0.02 * reference
@@ -64,7 +64,7 @@ def _half_params(network: networks.NetworkConfig) -> dict[str, int]:
 def test_the_split_runs_pair_the_first_designs_attention_half_with_e0s_mlp_half_and_are_not_ranked():
     assert {j.name for j in SPLITS} == {"attn-critic", "attn-actor"}
     first = next(j for j in DESIGNS if j.name == "first")
-    e0 = next(j for j in ablation.jobs(SCREEN) if j.name == "E0")
+    e0 = next(j for j in ablation.jobs(SCREEN) if (j.name, j.seed) == ("E0", first.seed))
     attention, mlp = _half_params(ablation.resolve(first).network), _half_params(ablation.resolve(e0).network)
     for job in SPLITS:
         config = ablation.resolve(job)
@@ -119,14 +119,24 @@ def test_the_rule_owes_seeds_then_chooses_only_a_design_that_learns_on_every_see
     results["d"] = {0: _seed(0.1)}
     decision = screen.decide(designs, results)
     assert decision.stage2 == ["a", "b", "c"] and ("a", 1) in decision.owed and decision.chosen is None
-    results["a"].update({1: _seed(0.95), 2: _seed(0.4)})  # a seed under 0.5: a is out
+    results["a"].update({1: _seed(0.4)})  # a seed under 0.5: a is out, whatever its seed 2 will score
     results["b"].update({1: _seed(0.7), 2: _seed(0.6)})
-    results["c"].update({1: _seed(0.8), 2: _seed(0.8)})
-    assert screen.decide(designs, results).chosen == "c"  # 0.767 against b's 0.700
+    results["c"].update({1: _seed(0.8)})
+    decision = screen.decide(designs, results)  # c's seed 2 can still change the choice (b or c)
+    assert decision.chosen is None and decision.out == ("a",) and decision.owed == [("a", 2), ("c", 2)]
+    results["c"][2] = _seed(0.8)
+    decision = screen.decide(designs, results)  # a's seed 2 is owed but cannot change it: decided
+    assert decision.chosen == "c" and decision.owed == [("a", 2)]  # 0.767 against b's 0.700
+    results["a"][2] = _seed(1.0)  # a's best seeds do not bring it back
+    assert screen.decide(designs, results).chosen == "c" and screen.decide(designs, results).owed == []
     for d in ("b", "c"):
         results[d][2] = _seed(0.2)
     decision = screen.decide(designs, results)
     assert decision.chosen is None and decision.none_learns
+    del results["b"][2], results["c"][2]
+    results["b"][1] = results["c"][1] = _seed(0.3)  # every design out before its seed 2: decided, seeds 2 owed
+    decision = screen.decide(designs, results)
+    assert decision.none_learns and decision.chosen is None and decision.owed == [("b", 2), ("c", 2)]
 
 
 def test_screen_md_equals_what_the_committed_results_give(tmp_path):
