@@ -44,8 +44,9 @@ def test_weld_jdotv_is_the_c_engines_reference_term():
     without = -kbip[:, 1] * d.efc_vel[:6] - kbip[:, 0] * kbip[:, 2] * (d.efc_pos[:6] - d.efc_margin[:6])
     c_term = d.efc_aref[:6] - without
     mx = env.sys
-    dx = mjx.fwd_velocity(mx, mjx.fwd_position(mx, mjx.put_data(m, d)))
-    ours = -np.asarray(physics.weld_jdotv(mx, dx, 0))
+    # jitted: MJX's forward stages dispatched op by op take several times one compile of them on a CPU
+    jdotv = jax.jit(lambda x: physics.weld_jdotv(mx, mjx.fwd_velocity(mx, mjx.fwd_position(mx, x)), 0))
+    ours = -np.asarray(jdotv(mjx.put_data(m, d)))
     assert np.abs(c_term).max() > 1e-2  # the term matters here
     np.testing.assert_allclose(ours, c_term, atol=2e-4 * np.abs(c_term).max() + 1e-6)
 
