@@ -391,64 +391,80 @@ def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(finished, tm
 
 
 # FetchReach on each physics the trainer runs on a CPU: MuJoCo C (what "auto" picks here) and MJX-Warp
-PHYSICS = [([], "c", "mujoco-c"), pytest.param(["--set", "env.impl=warp"], "warp", "mjx-warp", marks=pytest.mark.warp)]
+PHYSICS = [
+    pytest.param(([], "c", "mujoco-c"), id="mujoco-c"),
+    pytest.param((["--set", "env.impl=warp"], "warp", "mjx-warp"), id="mjx-warp", marks=pytest.mark.warp),
+]
+
+
+@pytest.fixture(scope="module")
+def fetch_reach(request, tmp_path_factory):
+    """FetchReach on one physics (``request.param``: overrides, impl, physics), two epochs under two vmapped
+    seeds: a whole run, and the same run SIGKILLed once it has checkpointed its first epoch. The two processes
+    run at once (each compiles its epoch, mostly on one core) and share a compile cache, as runs of
+    phes_jax.run do by default; the resume of the killed one is the test's."""
+    overrides, impl, physics = request.param
+    base = tmp_path_factory.mktemp(f"reach-{impl}")
+    argv = [
+        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
+        "--epochs", "2", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
+        "--checkpoint-every", "1", "--set", "network.hidden=16", *overrides, "--compile-cache", str(base / "xla"),
+    ]  # fmt: skip
+    whole, killed, log = base / "whole", base / "killed", base / "whole.err"
+    with open(log, "w") as err:
+        reference = subprocess.Popen([*argv, "--out", str(whole)], stdout=subprocess.DEVNULL, stderr=err, cwd=base,
+                                     env=FAST_ENV)  # fmt: skip
+    victim = subprocess.Popen([*argv, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              cwd=base, env=FAST_ENV)  # fmt: skip
+    try:
+        deadline = time.time() + 900
+        while not saved_epochs(killed / "checkpoints") and victim.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        victim.send_signal(signal.SIGKILL)
+        victim.wait()
+        reference.wait(timeout=900)
+    finally:
+        for proc in (reference, victim):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return {"argv": argv, "base": base, "impl": impl, "physics": physics, "whole": whole, "whole_rc": reference.returncode,
+            "whole_stderr": log.read_text(), "killed": killed, "killed_rc": victim.returncode}  # fmt: skip
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides, impl, physics", PHYSICS)
-def test_fetch_reach_end_to_end_with_vmapped_seeds(tmp_path, overrides, impl, physics):
+@pytest.mark.parametrize("fetch_reach", PHYSICS, indirect=True)
+def test_fetch_reach_end_to_end_with_vmapped_seeds(fetch_reach):
     """The fused epoch under two vmapped seeds (MJX-Warp: one contact pool for 2 x 2 worlds; MuJoCo C: one host
     callback for them); every output is written and the choice of physics is saved with the run."""
-    out = tmp_path / "reach"
-    argv = [
-        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
-        "--epochs", "1", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--set", "network.hidden=32", *overrides, "--out", str(out), "--compile-cache", "off",
-    ]  # fmt: skip
-    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    out, impl, physics = fetch_reach["whole"], fetch_reach["impl"], fetch_reach["physics"]
+    assert fetch_reach["whole_rc"] == 0, fetch_reach["whole_stderr"][-3000:]
     for name in [run.CONFIG_FILE, runlog.JSONL, runlog.CSV, run.SUMMARY_FILE, *report.CURVES]:
         assert (out / name).is_file(), name
-    assert f"FetchReach physics: {physics}" in proc.stderr
+    assert f"FetchReach physics: {physics}" in fetch_reach["whole_stderr"]
     assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
     assert json.loads((out / run.SUMMARY_FILE).read_text())["physics"] == physics
     rows = runlog.read_rows(out)
-    assert [r["seed"] for r in rows] == [0, 1] and all(r["train/overflow"] == 0.0 for r in rows)
+    assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in (1, 2) for s in (0, 1)]
+    assert all(r["train/overflow"] == 0.0 for r in rows)
     assert all(0.0 <= r["eval/success"] <= 1.0 and r["train/diverged"] == 0.0 for r in rows)
     assert rows[0]["train/env_steps"] == 2 * 50 and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides, impl, physics", PHYSICS)
-def test_a_fetch_run_killed_mid_run_resumes_to_the_same_metrics(tmp_path, overrides, impl, physics):
+@pytest.mark.parametrize("fetch_reach", PHYSICS, indirect=True)
+def test_a_fetch_run_killed_mid_run_resumes_to_the_same_metrics(fetch_reach):
     """Checkpoint and resume on each physics' Data: a run killed in its second epoch, resumed, logs what an
-    uninterrupted run logs (the physics and the training are deterministic on the CPU). The three processes share
-    a compile cache, as runs of phes_jax.run do by default."""
-    argv = [
-        sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
-        "--epochs", "2", "--cycles", "1", "--updates", "2", "--batch-size", "32", "--eval-episodes", "2",
-        "--checkpoint-every", "1", "--set", "network.hidden=16", *overrides,
-        "--compile-cache", str(tmp_path / "xla"),
-    ]  # fmt: skip
-    reference = tmp_path / "whole"
-    proc = subprocess.run([*argv, "--out", str(reference)], capture_output=True, text=True, cwd=tmp_path,
-                          env=FAST_ENV, timeout=900)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = tmp_path / "killed"
-    proc = subprocess.Popen([*argv, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            cwd=tmp_path, env=FAST_ENV)  # fmt: skip
-    deadline = time.time() + 600
-    while not saved_epochs(out / "checkpoints") and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL, "the kill should land in the second epoch, before the run ends"
+    uninterrupted run logs (the physics and the training are deterministic on the CPU)."""
+    out, impl, physics = fetch_reach["killed"], fetch_reach["impl"], fetch_reach["physics"]
+    assert fetch_reach["whole_rc"] == 0, fetch_reach["whole_stderr"][-3000:]
+    assert fetch_reach["killed_rc"] == -signal.SIGKILL, "the kill should land in the second epoch, before the run ends"
     assert saved_epochs(out / "checkpoints") == [1] and {r["epoch"] for r in runlog.read_rows(out)} == {1}
-    resumed = subprocess.run([*argv, "--out", str(out), "--resume"], capture_output=True, text=True, cwd=tmp_path,
-                             env=FAST_ENV, timeout=900)  # fmt: skip
+    resumed = subprocess.run([*fetch_reach["argv"], "--out", str(out), "--resume"], capture_output=True, text=True,
+                             cwd=fetch_reach["base"], env=FAST_ENV, timeout=900)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resuming" in resumed.stderr and f"FetchReach physics: {physics}" in resumed.stderr
     assert json.loads((out / run.CONFIG_FILE).read_text())["env_overrides"]["impl"] == impl
     rows = runlog.read_rows(out)
     assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in (1, 2) for s in (0, 1)]
-    assert learning_columns(rows) == learning_columns(runlog.read_rows(reference))
+    assert learning_columns(rows) == learning_columns(runlog.read_rows(fetch_reach["whole"]))
