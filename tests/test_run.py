@@ -428,8 +428,9 @@ def fetch_reach(request, tmp_path_factory):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    return {"argv": argv, "base": base, "impl": impl, "physics": physics, "whole": whole, "whole_rc": reference.returncode,
-            "whole_stderr": log.read_text(), "killed": killed, "killed_rc": victim.returncode}  # fmt: skip
+    return {"argv": argv, "base": base, "impl": impl, "physics": physics, "whole": whole,
+            "whole_rc": reference.returncode, "whole_stderr": log.read_text(), "killed": killed,
+            "killed_rc": victim.returncode}  # fmt: skip
 
 
 @pytest.mark.slow
