@@ -131,7 +131,7 @@ def measure(args: argparse.Namespace, point: dict[str, int], seed: int, priority
         if played.returncode:
             raise SystemExit(f"phes_jax.evaluate failed ({played.returncode}):\n{played.stderr[-3000:]}")
         transfer = json.loads(transfer_file.read_text())
-        hparams = json.loads((folder / "config.json").read_text())["replay"]
+        hparams = json.loads((folder / run.CONFIG_FILE).read_text())["replay"]
         curve = [
             {"epoch": r["epoch"], "env_steps": r["train/env_steps"], "wall_s": r["time/wall_s"], "success": r[report.SUCCESS]}
             for r in (json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines())
