@@ -281,25 +281,84 @@ def test_host_names_the_cpu_model_and_the_cpus_this_process_may_use(tmp_path, mo
     assert report.host_label({"device": "cpu"}) == "not recorded"
 
 
+# One seed x two sweep points: the same vmapped program as two seeds, so the cached compile serves. A discount of
+# 3e16 without target smoothing or return clipping overflows float32 within a few epochs.
+DIVERGE = ["--seeds", "1", "--sweep", "ddpg.gamma=0.98,3e16", "--set", "ddpg.polyak=0", "--set", "ddpg.clip_return=inf"]
+# the tiny runs the tests below stop part way: name: (the first leg's options, the resume's; None: not resumed)
+LEGS = {
+    "killed": ([], ["--resume"]),  # SIGKILLed once it has logged its third epoch
+    "paused": (["--stop-after", "3"], ["--resume"]),
+    # a second is gone before the first epoch ends: that epoch runs, no other does; every eval success is >= 0, so
+    # the mean of the last 2 (epoch 1's, kept with its checkpoint, and epoch 2's) ends the resumed run after its
+    # first epoch, as a finished run
+    "timed": (["--time-limit", "1"], ["--resume", "--until-success", "0", "--sustain", "2"]),
+    "sweep": (["--checkpoint-every", "1", *DIVERGE], None),
+}
+
+
+def start(argv, cwd, log):
+    """``argv`` started in ``cwd``, its stderr written to the file ``log``: ``(process, log)``."""
+    with open(log, "w") as err:
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err, cwd=cwd, env=FAST_ENV), log
+
+
+def finish(started):
+    """Waits for a process from :func:`start`: ``(return code, its stderr)``."""
+    proc, log = started
+    proc.wait(timeout=600)
+    return proc.returncode, log.read_text()
+
+
+def progress(out):
+    """What a run folder holds: the epochs logged, the checkpoint folders' names and the complete checkpoints."""
+    names = sorted(p.name for p in (out / "checkpoints").iterdir()) if (out / "checkpoints").is_dir() else []
+    return {"epochs": {r["epoch"] for r in runlog.read_rows(out)}, "names": names,
+            "saved": saved_epochs(out / "checkpoints")}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def legs(finished):
+    """The runs of ``LEGS`` off ``finished``'s compile cache: every first leg at once (each process runs mostly on one
+    core), the one to kill SIGKILLed after its third epoch, then every resume at once. Per run: ``out``, ``first``
+    and ``resumed`` (return code, stderr) and ``progress`` (:func:`progress` between the legs)."""
+    full, cache, _ = finished
+    base = full.parent / "legs"
+    base.mkdir()
+    runs = {name: {"out": base / name} for name in LEGS}
+    procs = {}
+    try:
+        for name, (extra, _) in LEGS.items():
+            procs[name] = start(cli(runs[name]["out"], *extra, cache=cache), base, base / f"{name}.err")
+        victim, deadline = procs["killed"][0], time.time() + 300
+        while len(runlog.read_rows(runs["killed"]["out"])) < 6 and victim.poll() is None and time.time() < deadline:
+            time.sleep(0.01)
+        victim.send_signal(signal.SIGKILL)
+        for name, leg in runs.items():
+            leg["first"] = finish(procs[name])
+            leg["progress"] = progress(leg["out"])
+        for name, (_, resume) in LEGS.items():
+            if resume is not None:
+                procs[name] = start(cli(runs[name]["out"], *resume, cache=cache), base, base / f"{name}.resumed.err")
+        for name, (_, resume) in LEGS.items():
+            if resume is not None:
+                runs[name]["resumed"] = finish(procs[name])
+    finally:
+        for proc, _ in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return runs
+
+
 @pytest.mark.slow
-def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
-    reference, cache, _ = finished
-    out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        cli(out, cache=cache), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path, env=FAST_ENV
-    )
-    deadline = time.time() + 300
-    while len(runlog.read_rows(out)) < 6 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done = {r["epoch"] for r in runlog.read_rows(out)}
+def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, legs):
+    reference, leg = finished[0], legs["killed"]
+    out, done = leg["out"], leg["progress"]["epochs"]
+    assert leg["first"][0] == -signal.SIGKILL, "the kill should land mid-run, before the run ends"
     assert 3 <= max(done) < 6, f"the kill should land mid-run, after epoch 3; epochs written: {sorted(done)}"
-    resumed = subprocess.run(
-        cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
-    )
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resuming" in resumed.stderr
+    rc, stderr = leg["resumed"]
+    assert rc == 0, stderr[-3000:]
+    assert "resuming" in stderr
     rows = runlog.read_rows(out)
     assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in range(1, 7) for s in (0, 1)]
     # the resumed run continues exactly where the checkpoint left off
@@ -309,47 +368,32 @@ def test_resume_after_sigkill_loses_and_repeats_no_epoch(finished, tmp_path):
 
 
 @pytest.mark.slow
-def test_stop_after_pauses_at_a_checkpoint_and_resume_finishes_the_same_run(finished, tmp_path):
-    reference, cache, _ = finished
-    out = tmp_path / "paused"
-    paused = subprocess.run(
-        cli(out, "--stop-after", "3", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV,
-        timeout=600,
-    )  # fmt: skip
-    assert paused.returncode == 0, paused.stderr[-3000:]
-    assert "stopped after epoch 3 of 6 (--stop-after)" in paused.stderr and "final eval success" not in paused.stderr
-    assert {r["epoch"] for r in runlog.read_rows(out)} == {1, 2, 3}
-    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["2", "3"]  # 3: off the every-2 schedule
-    resumed = subprocess.run(
-        cli(out, "--resume", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600
-    )
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resuming" in resumed.stderr and "final eval success" in resumed.stderr
-    assert learning_columns(runlog.read_rows(out)) == learning_columns(runlog.read_rows(reference))
+def test_stop_after_pauses_at_a_checkpoint_and_resume_finishes_the_same_run(finished, legs):
+    reference, leg = finished[0], legs["paused"]
+    rc, stderr = leg["first"]
+    assert rc == 0, stderr[-3000:]
+    assert "stopped after epoch 3 of 6 (--stop-after)" in stderr and "final eval success" not in stderr
+    assert leg["progress"]["epochs"] == {1, 2, 3}
+    assert leg["progress"]["names"] == ["2", "3"]  # 3: off the every-2 schedule
+    rc, stderr = leg["resumed"]
+    assert rc == 0, stderr[-3000:]
+    assert "resuming" in stderr and "final eval success" in stderr
+    assert learning_columns(runlog.read_rows(leg["out"])) == learning_columns(runlog.read_rows(reference))
 
 
 @pytest.mark.slow
-def test_time_limit_pauses_after_the_epoch_that_ran_out_and_until_success_ends_the_run(finished, tmp_path):
-    reference, cache, _ = finished
-    out = tmp_path / "timed"
-    # a second is gone before the first epoch ends: that epoch runs, no other does
-    paused = subprocess.run(
-        cli(out, "--time-limit", "1", cache=cache), capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV,
-        timeout=600,
-    )  # fmt: skip
-    assert paused.returncode == 0, paused.stderr[-3000:]
-    assert "stopped after epoch 1 of 6 (--time-limit)" in paused.stderr and "final eval success" not in paused.stderr
-    assert {r["epoch"] for r in runlog.read_rows(out)} == {1}
-    assert saved_epochs(out / "checkpoints") == [1]
-    # every eval success is >= 0: the mean of the last 2 (epoch 1's, kept with its checkpoint, and epoch 2's)
-    # ends the resumed run after its first epoch, as a finished run
-    ended = subprocess.run(
-        cli(out, "--resume", "--until-success", "0", "--sustain", "2", cache=cache), capture_output=True, text=True,
-        cwd=tmp_path, env=FAST_ENV, timeout=600,
-    )  # fmt: skip
-    assert ended.returncode == 0, ended.stderr[-3000:]
-    assert "over the 2 evaluation(s) up to epoch 2 (--until-success)" in ended.stderr
-    assert "final eval success" in ended.stderr
+def test_time_limit_pauses_after_the_epoch_that_ran_out_and_until_success_ends_the_run(finished, legs):
+    reference, leg = finished[0], legs["timed"]
+    out = leg["out"]
+    rc, stderr = leg["first"]
+    assert rc == 0, stderr[-3000:]
+    assert "stopped after epoch 1 of 6 (--time-limit)" in stderr and "final eval success" not in stderr
+    assert leg["progress"]["epochs"] == {1}
+    assert leg["progress"]["saved"] == [1]
+    rc, stderr = leg["resumed"]
+    assert rc == 0, stderr[-3000:]
+    assert "over the 2 evaluation(s) up to epoch 2 (--until-success)" in stderr
+    assert "final eval success" in stderr
     assert saved_epochs(out / "checkpoints") == [1, 2]
     rows = runlog.read_rows(out)
     assert {r["epoch"] for r in rows} == {1, 2}
@@ -358,17 +402,12 @@ def test_time_limit_pauses_after_the_epoch_that_ran_out_and_until_success_ends_t
 
 
 @pytest.mark.slow
-def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(finished, tmp_path):
-    _, cache, _ = finished
-    out = tmp_path / "sweep"
-    # one seed x two sweep points: the same vmapped program as two seeds, so the cached compile serves.
-    # A discount of 3e16 without target smoothing or return clipping overflows float32 within a few epochs.
-    diverge = ["--seeds", "1", "--sweep", "ddpg.gamma=0.98,3e16", "--set", "ddpg.polyak=0", "--set", "ddpg.clip_return=inf"]
-    argv = cli(out, "--checkpoint-every", "1", *diverge, cache=cache)
-    proc = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=FAST_ENV, timeout=600)
-    assert proc.returncode == 1, proc.stderr[-3000:]
-    line = [x for x in proc.stderr.splitlines() if "stopped:" in x]
-    assert len(line) == 1, proc.stderr[-3000:]
+def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(legs):
+    out = legs["sweep"]["out"]
+    rc, stderr = legs["sweep"]["first"]
+    assert rc == 1, stderr[-3000:]
+    line = [x for x in stderr.splitlines() if "stopped:" in x]
+    assert len(line) == 1, stderr[-3000:]
     match = re.search(
         r"stopped: epoch (\d+): (.*) \(seed 0, sweep point ddpg.gamma=3e\+16\); the last good checkpoint \(epoch (\d+)\)",
         line[0],
