@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run run-push run-pnp evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
+.PHONY: install test test-fidelity test-quick run run-push run-push-e0 run-pnp evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -28,10 +28,14 @@ test-quick: install reference-venv
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
-# FetchPush until the mean of its last 3 evaluations is at 90% eval success (phes_jax.run --until-success, its
-# default --sustain; at most the preset's epochs); without a GPU at its
-# CPU schedule (experiments/presets/cpu.json, then cpu_FetchPush.json; docs/TRAINING.md), on a GPU at the preset's.
+# FetchPush with PHES (E1) until the mean of its last 3 evaluations is at 90% eval success (phes_jax.run
+# --until-success, its default --sustain; at most the preset's epochs); without a GPU at E1's CPU schedule
+# (experiments/presets/cpu.json, then cpu_FetchPush.json, then cpu_FetchPush_E1.json; docs/TRAINING.md), on a GPU at
+# the preset's. run-push-e0: the baseline, E0, the same way (cpu.json, then cpu_FetchPush.json).
 run-push: install
+	$(BIN)/python -m phes_jax.run --exp E1 --env FetchPush --until-success 0.9 --out runs/E1-FetchPush-$$(date +%Y%m%d-%H%M%S)
+
+run-push-e0: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)
 
 # FetchPickAndPlace the same way (without a GPU: cpu.json, then cpu_FetchPickAndPlace.json).

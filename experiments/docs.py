@@ -757,7 +757,7 @@ def peers(ctx: Context, files: bool = True) -> str:
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
                                   [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs], busy_runs)  # fmt: skip
                 what = f"phes_jax {exp} ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
-                what += f", mean of the last {sustain} evaluations" if sustain > 1 else ""
+                what += f", mean of last {sustain} evals" if sustain > 1 else ""
                 rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
                                                  *cells]))  # fmt: skip
     for (name, task), records in sorted(peer_runs(ctx).items()):

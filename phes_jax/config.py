@@ -498,15 +498,20 @@ def load_preset(name: str) -> dict[str, Any]:
         raise ConfigError(f"preset {path} is not valid JSON: {e}") from e
 
 
-def cpu_preset(env: str) -> dict[str, Any]:
-    """The CPU default of ``env``: ``cpu.json``, then the task's own ``cpu_<env>.json`` where there is one.
+def cpu_preset(env: str, exp: str = "E0") -> dict[str, Any]:
+    """The CPU default of ``env`` trained as ``exp``: ``cpu.json``, then the task's own ``cpu_<env>.json``, then
+    the experiment's own schedule of that task, ``cpu_<env>_<exp>.json``, each where there is one (``exp`` a
+    preset path: no experiment's file).
 
     Raises:
       ConfigError: an unreadable preset file.
     """
-    task = PRESET_DIR / f"{CPU_PRESET}_{env}.json"
-    base = load_preset(CPU_PRESET)
-    return merge(base, load_preset(str(task))) if task.is_file() else base
+    data = load_preset(CPU_PRESET)
+    names = [f"{CPU_PRESET}_{env}"] + ([f"{CPU_PRESET}_{env}_{exp}"] if exp in EXPERIMENTS else [])
+    for path in (PRESET_DIR / f"{name}.json" for name in names):
+        if path.is_file():
+            data = merge(data, load_preset(str(path)))
+    return data
 
 
 def merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:

@@ -142,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
         f"CPU default: without a GPU (--size auto) the preset is scaled down by {cfg.PRESET_DIR / 'cpu.json'}:\n"
         f"  {json.dumps(cpu)}\n"
         + "".join(
-            f"and for {path.stem.split('_', 1)[1]} then by {path}:\n  {json.dumps(cfg.load_preset(str(path)))}\n"
+            f"and for {' with --exp '.join(path.stem.split('_')[1:])} then by {path}:\n"
+            f"  {json.dumps(cfg.load_preset(str(path)))}\n"
             for path in sorted(cfg.PRESET_DIR.glob(f"{cfg.CPU_PRESET}_*.json"))
         )
     )
@@ -466,7 +467,7 @@ def resolve_config(args: argparse.Namespace, saved: dict[str, Any] | None) -> cf
         for item in args.sets:
             key, value = cfg.parse_assignment(item)
             env = value if key == "env" else env
-        data = cfg.merge(data, cfg.cpu_preset(env))
+        data = cfg.merge(data, cfg.cpu_preset(env, args.exp or "E0"))
     for flag in given:
         data = cfg.set_key(data, FLAGS[flag], getattr(args, flag))
     for item in args.sets:

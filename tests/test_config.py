@@ -44,11 +44,21 @@ def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_ta
     pnp = cfg.cpu_preset("FetchPickAndPlace")
     assert pnp["replay"]["capacity"] == 1_000_000 != base["replay"]["capacity"]  # E0's buffer, as measured
     assert (pnp["num_envs"], pnp["updates_per_cycle"]) == (own["num_envs"], own["updates_per_cycle"])
+    # E1's own FetchPush schedule goes over the task's; E0 and a task without an E1 file keep the task's
+    e1 = cfg.cpu_preset("FetchPush", "E1")
+    e1_own = cfg.load_preset(str(cfg.PRESET_DIR / f"{cfg.CPU_PRESET}_FetchPush_E1.json"))
+    assert e1 == cfg.merge(push, e1_own) and e1["updates_per_cycle"] != push["updates_per_cycle"]
+    assert e1["num_envs"] == own["num_envs"]  # what E1's file leaves to the task's
+    assert cfg.cpu_preset("FetchPush", "E0") == push and cfg.cpu_preset("FetchPickAndPlace", "E1") == pnp
+    assert cfg.cpu_preset("FetchPush", str(cfg.PRESET_DIR / "E1.json")) == push  # a preset path names no schedule
     monkeypatch.setattr(run, "_on_cpu", lambda: True)
     for argv in (["--env", "FetchPush"], ["--set", "env=FetchPush"]):
         config = run.resolve_config(run.build_parser().parse_args(argv), None)
         assert (config.num_envs, config.updates_per_cycle, config.eval_episodes) == (
             own["num_envs"], own["updates_per_cycle"], own["eval_episodes"])
+    e1_run = run.resolve_config(run.build_parser().parse_args(["--exp", "E1", "--env", "FetchPush"]), None)
+    assert (e1_run.updates_per_cycle, e1_run.epochs, e1_run.num_envs) == (
+        e1["updates_per_cycle"], e1["epochs"], e1["num_envs"])
     reach = run.resolve_config(run.build_parser().parse_args(["--env", "FetchReach"]), None)
     assert reach.num_envs == base["num_envs"]
     full = run.resolve_config(run.build_parser().parse_args(["--env", "FetchPush", "--size", "full"]), None)
