@@ -498,19 +498,23 @@ def load_preset(name: str) -> dict[str, Any]:
         raise ConfigError(f"preset {path} is not valid JSON: {e}") from e
 
 
+def cpu_preset_files(env: str, exp: str = "E0") -> list[Path]:
+    """The files of the CPU default of ``env`` trained as ``exp``, in the order they apply: ``cpu.json``, then the
+    task's own ``cpu_<env>.json``, then the experiment's own schedule of that task, ``cpu_<env>_<exp>.json``, each
+    where there is one (``exp`` a preset path: no experiment's file)."""
+    names = [f"{CPU_PRESET}_{env}"] + ([f"{CPU_PRESET}_{env}_{exp}"] if exp in EXPERIMENTS else [])
+    return [PRESET_DIR / f"{CPU_PRESET}.json"] + [p for p in (PRESET_DIR / f"{n}.json" for n in names) if p.is_file()]
+
+
 def cpu_preset(env: str, exp: str = "E0") -> dict[str, Any]:
-    """The CPU default of ``env`` trained as ``exp``: ``cpu.json``, then the task's own ``cpu_<env>.json``, then
-    the experiment's own schedule of that task, ``cpu_<env>_<exp>.json``, each where there is one (``exp`` a
-    preset path: no experiment's file).
+    """The CPU default of ``env`` trained as ``exp``: the files of ``cpu_preset_files`` merged in their order.
 
     Raises:
       ConfigError: an unreadable preset file.
     """
-    data = load_preset(CPU_PRESET)
-    names = [f"{CPU_PRESET}_{env}"] + ([f"{CPU_PRESET}_{env}_{exp}"] if exp in EXPERIMENTS else [])
-    for path in (PRESET_DIR / f"{name}.json" for name in names):
-        if path.is_file():
-            data = merge(data, load_preset(str(path)))
+    data: dict[str, Any] = {}
+    for path in cpu_preset_files(env, exp):
+        data = merge(data, load_preset(str(path)))
     return data
 
 
@@ -643,6 +647,7 @@ def key_help(defaults: Mapping[str, Any]) -> list[tuple[str, Any, bool, str]]:
 __all__ = [
     "CPU_PRESET",
     "cpu_preset",
+    "cpu_preset_files",
     "EXPERIMENTS",
     "PRESET_DIR",
     "STATIC_KEYS",

@@ -866,7 +866,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     config, mesh = plan.config, plan.trainer.mesh
     device = jax.devices()[0]
     if _on_cpu():
-        size = "the small CPU default (experiments/presets/cpu.json)" if args.size != "full" else "full size"
+        files = ", then ".join(
+            str(p.relative_to(cfg.PRESET_DIR.parents[1])) for p in cfg.cpu_preset_files(config.env, args.exp or "E0")
+        )
+        size = f"the small CPU default ({files})" if args.size != "full" else "full size"
         print(f"{PROG}: no GPU found: running on the CPU with {size}", file=sys.stderr)
     else:
         print(f"{PROG}: running on {device.device_kind}", file=sys.stderr)

@@ -51,6 +51,9 @@ def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_ta
     assert e1["num_envs"] == own["num_envs"]  # what E1's file leaves to the task's
     assert cfg.cpu_preset("FetchPush", "E0") == push and cfg.cpu_preset("FetchPickAndPlace", "E1") == pnp
     assert cfg.cpu_preset("FetchPush", str(cfg.PRESET_DIR / "E1.json")) == push  # a preset path names no schedule
+    names = [p.name for p in cfg.cpu_preset_files("FetchPush", "E1")]  # what the CLI names as it starts
+    assert names == ["cpu.json", "cpu_FetchPush.json", "cpu_FetchPush_E1.json"]
+    assert [p.name for p in cfg.cpu_preset_files("FetchReach", "E1")] == ["cpu.json"]
     monkeypatch.setattr(run, "_on_cpu", lambda: True)
     for argv in (["--env", "FetchPush"], ["--set", "env=FetchPush"]):
         config = run.resolve_config(run.build_parser().parse_args(argv), None)
