@@ -103,19 +103,26 @@ ablation: install
 
 ablation-report: docs
 
-# One frame of phes_jax.render in the original's scene (the default style and camera): the committed FetchPush E0
-# policy of the CPU study's generalization control, 8 episodes from seed 0, frame 219 = episode 4 at step 15, the
-# block pushed towards the goal. Rebuilt when the policy or the drawing code changes.
-RENDER_RUN := experiments/results/ablation_cpu/FetchPush/gen-E0/seed0
-RENDER_FIGURE := docs/render_FetchPush.png
-$(RENDER_FIGURE): $(RENDER_RUN)/policy.msgpack $(RENDER_RUN)/config.json phes_jax/render.py envs/fetch/visual.py \
-		| install reference-venv
-	$(BIN)/python -m phes_jax.render $(RENDER_RUN) --out $@ --episodes 8 --seed 0 --frame 219 \
-		--original-python $(REF_VENV)/bin/python
+# One frame of phes_jax.render per task in the original's scene (the default style and camera), from a committed
+# policy: FetchPush, the E0 policy of the CPU study's generalization control, 8 episodes from seed 0, frame 219 =
+# episode 4 at step 15, the block pushed towards the goal; FetchPickAndPlace, the CPU study's E0 seed 1, 2 episodes
+# from seed 0, frame 35 = episode 0 at step 35, the block held up at the goal. Rebuilt when the policy or the
+# drawing code changes.
+PUSH_RUN := experiments/results/ablation_cpu/FetchPush/gen-E0/seed0
+PNP_RUN := experiments/results/ablation_cpu/FetchPickAndPlace/E0/seed1
+RENDER_FIGURES := docs/render_FetchPush.png docs/render_FetchPickAndPlace.png
+docs/render_FetchPush.png: RENDER_RUN := $(PUSH_RUN)
+docs/render_FetchPush.png: RENDER_ARGS := --episodes 8 --seed 0 --frame 219
+docs/render_FetchPush.png: $(PUSH_RUN)/policy.msgpack $(PUSH_RUN)/config.json
+docs/render_FetchPickAndPlace.png: RENDER_RUN := $(PNP_RUN)
+docs/render_FetchPickAndPlace.png: RENDER_ARGS := --episodes 2 --seed 0 --frame 35
+docs/render_FetchPickAndPlace.png: $(PNP_RUN)/policy.msgpack $(PNP_RUN)/config.json
+$(RENDER_FIGURES): phes_jax/render.py envs/fetch/visual.py | install reference-venv
+	$(BIN)/python -m phes_jax.render $(RENDER_RUN) --out $@ $(RENDER_ARGS) --original-python $(REF_VENV)/bin/python
 
 # The ablation's REPORT.md, then every generated table of README.md and docs/, from experiments/results/
-# (tests/test_docs.py fails while one is out of date), and the rendered frame of README.md and docs/TRAINING.md.
-docs: install $(RENDER_FIGURE)
+# (tests/test_docs.py fails while one is out of date), and the rendered frames of README.md and docs/TRAINING.md.
+docs: install $(RENDER_FIGURES)
 	$(BIN)/python -m experiments.report
 	$(BIN)/python -m experiments.screen
 	$(BIN)/python -m experiments.docs
