@@ -28,12 +28,12 @@ test-quick: install reference-venv
 run: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchReach --out runs/E0-FetchReach-$$(date +%Y%m%d-%H%M%S)
 
-# FetchPush with PHES (E1) until the mean of its last 3 evaluations is at 90% eval success (phes_jax.run
-# --until-success, its default --sustain; at most the preset's epochs); without a GPU at E1's CPU schedule
+# FetchPush with PHES (E1) until the mean of its last 5 evaluations is at 90% eval success (phes_jax.run
+# --until-success --sustain 5; at most the preset's epochs); without a GPU at E1's CPU schedule
 # (experiments/presets/cpu.json, then cpu_FetchPush.json, then cpu_FetchPush_E1.json; docs/TRAINING.md), on a GPU at
-# the preset's. run-push-e0: the baseline, E0, the same way (cpu.json, then cpu_FetchPush.json).
+# the preset's. run-push-e0: the baseline, E0, at cpu.json then cpu_FetchPush.json, to its default --sustain 3.
 run-push: install
-	$(BIN)/python -m phes_jax.run --exp E1 --env FetchPush --until-success 0.9 --out runs/E1-FetchPush-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/python -m phes_jax.run --exp E1 --env FetchPush --until-success 0.9 --sustain 5 --out runs/E1-FetchPush-$$(date +%Y%m%d-%H%M%S)
 
 run-push-e0: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)
