@@ -176,6 +176,13 @@ def none_yet(pattern: str, command: str) -> str:
     return f"No `{pattern}` in `experiments/results/` yet; `{command}` writes one."
 
 
+def curve_figures(ctx: Context, paths: Sequence[Path]) -> list[str]:
+    """The learning-curve figures ``paths`` (``[cpu_]curves_<task>.png``) side by side in one paragraph, each
+    named by its task; no paragraph without figures."""
+    images = [f"![{p.stem.split('curves_')[-1]}]({ctx.link(p)})" for p in paths]
+    return [" ".join(images)] if images else []
+
+
 def with_notes(table: str, notes: Iterable[str]) -> str:
     """``table`` followed by a paragraph per note."""
     return "\n\n".join([table, *notes])
@@ -417,6 +424,29 @@ def agent_costs(ctx: Context) -> str:
     header = ["device", "variant", "network", "parameters", "batch", "measure", "ms per update", "x mlp",
               "time per FLOP x mlp"]  # fmt: skip
     return tabled(ctx, header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
+
+
+PROFILE_SHARE = 0.02  # groups of an update's operation time below this share are summed into one row
+
+
+def agent_profile(ctx: Context) -> str:
+    """Where each network variant's update spends its operation time (``experiments.profile_agent``)."""
+    rows = []
+    for r in ctx.records("profile_agent*.json"):
+        for variant, v in r.data["variants"].items():
+            total = v["op_ms_per_update"]
+            head = (f"{variant} ({num(v['ms_per_update_untraced'], 2)} ms an update untraced, "
+                    f"{num(v['mflop_per_update'])} MFLOP)")  # fmt: skip
+            rest = 0.0
+            for name, ms in v["ms_per_update_by_group"].items():
+                if ms < PROFILE_SHARE * total:
+                    rest += ms
+                    continue
+                rows.append((r, [head, name, num(ms, 3), pct(ms / total)]))
+            rows.append((r, [head, f"the rest (groups under {pct(PROFILE_SHARE)} each)", num(rest, 3), pct(rest / total)]))
+            rows.append((r, [head, "all operations (every thread)", num(total, 3), "100%"]))
+    header = ["variant", "pass: module", "ms per update", "share"]
+    return tabled(ctx, header, rows, none_yet("profile_agent_*.json", "python -m experiments.profile_agent"))
 
 
 def compile_split(ctx: Context) -> str:
@@ -798,7 +828,7 @@ def ablation_cpu(ctx: Context) -> str:
             n = r.summary["seeds"]
             cells.append(f"{report.iqm(r.final(SUCCESS), 2000, 0)} ({n} seed{'s' * (n != 1)})")
         table.append(cells)
-    figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted((ctx.results / "ablation").glob("cpu_curves_*.png"))]
+    figures = curve_figures(ctx, sorted((ctx.results / "ablation").glob("cpu_curves_*.png")))
     text = (
         f"The same study on a CPU at its own schedules (`experiments/ablation_cpu.json`, {grid.seeds} seeds): final "
         f"eval success, IQM over seeds [95% bootstrap CI]; [report]({report_link}), section \"{report.CPU_SECTION}\"."
@@ -894,7 +924,7 @@ def ablation_results(ctx: Context) -> str:
             r = runs.get((task, exp))
             cells.append("not run" if r is None else str(report.iqm(r.final(SUCCESS), 2000, 0)))
         rows.append([task, *cells])
-    figures = [f"![{p.stem}]({ctx.link(p)})" for p in sorted(folder.glob("curves_*.png"))]
+    figures = curve_figures(ctx, sorted(folder.glob("curves_*.png")))
     text = (
         "Final eval success (last epoch), interquartile mean over seeds [95% stratified-bootstrap interval], "
         f"from `experiments/results/ablation/`; the [report]({report_link}) has the rest."
@@ -920,6 +950,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "whole-runs": whole_runs,
     "replay": replay_costs,
     "agent": agent_costs,
+    "agent-profile": agent_profile,
     "compile": compile_split,
     "render": render_costs,
     "policy-precision": policy_precision,

@@ -160,6 +160,21 @@ def test_a_record_in_its_scripts_layout_gives_its_row(results_root, name, file, 
     assert row[:-1] == cells and row[-1].startswith(f"[`{file}`]")
 
 
+def test_an_update_profile_lists_its_large_groups_and_sums_the_small_ones(results_root):
+    groups = {"backward: AttentionActor/fusion/block_0": 6.0, "outside the networks: add": 3.0,
+              "backward: AttentionActor/head": 0.15, "forward (no grad): AttentionActor/head": 0.1}  # fmt: skip
+    variant = {"ms_per_update_untraced": 8.5, "ms_per_update_traced": 9.0, "op_ms_per_update": 9.25,
+               "mflop_per_update": 1464.5, "ms_per_update_by_group": groups}  # fmt: skip
+    write(results_root, "profile_agent_cpu.json", {"device_kind": "cpu", "variants": {"attn": variant}})
+    rows = [r[1:-1] for r in table_rows(block("agent-profile", results_root))]
+    assert rows == [
+        ["backward: AttentionActor/fusion/block_0", "6.000", "65%"],
+        ["outside the networks: add", "3.000", "32%"],
+        ["the rest (groups under 2% each)", "0.250", "3%"],
+        ["all operations (every thread)", "9.250", "100%"],
+    ]
+
+
 def test_a_block_without_results_says_how_to_make_them(results_root):
     assert block("env-speed", results_root) == docs.none_yet("bench_envs_*.json", "python -m experiments.bench_envs")
 
@@ -169,12 +184,15 @@ def test_the_study_results_in_the_readme(results_root):
     assert "has not been run yet" in block("ablation", results_root, "README.md")
     grid = ablation.load_grid()
     fabricate(results_root / docs.RESULTS / "ablation", grid, "FetchPush", "E0", [[0.5] * 5, [0.8] * 5])
-    (results_root / docs.RESULTS / "ablation" / "curves_FetchPush.png").write_bytes(b"")
+    for task in ("FetchPush", "FetchSlide"):
+        (results_root / docs.RESULTS / "ablation" / f"curves_{task}.png").write_bytes(b"")
     text = block("ablation", results_root, "README.md")
     rows = {r[0]: r[1:] for r in table_rows(text)}
     assert rows["FetchPush"] == ["0.800 [0.800, 0.800]", "not run", "not run", "not run"]
     assert rows["FetchSlide"] == ["not run"] * 4
-    assert "![curves_FetchPush](experiments/results/ablation/curves_FetchPush.png)" in text
+    figures = "![FetchPush](experiments/results/ablation/curves_FetchPush.png) "
+    figures += "![FetchSlide](experiments/results/ablation/curves_FetchSlide.png)"
+    assert text.endswith("\n\n" + figures)  # side by side, each named by its task
 
 
 def test_check_names_a_stale_doc_and_a_rebuild_fixes_it(results_root, capsys):
