@@ -780,10 +780,13 @@ def peers(ctx: Context, files: bool = True) -> str:
         by_point: dict[tuple[str, str, int, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
             by_point.setdefault((sweep.method(row), row["point"], row["capacity"], sweep.sustain_of(row)), []).append(row)
+        # the short table (files=False) keeps, of a point measured with several stopping rules, the strictest
+        strictest: dict[tuple[str, str, int], int] = {}
         for (exp, point, capacity, sustain), runs in by_point.items():
-            # the short table (files=False) keeps, of a point measured with several stopping rules, the strictest
-            stricter = any(k[:3] == (exp, point, capacity) and k[3] > sustain and len(v) >= 3 for k, v in by_point.items())
-            if len(runs) >= 3 and (files or not stricter):
+            if len(runs) >= 3:
+                strictest[exp, point, capacity] = max(sustain, strictest.get((exp, point, capacity), 0))
+        for (exp, point, capacity, sustain), runs in by_point.items():
+            if len(runs) >= 3 and (files or sustain == strictest[exp, point, capacity]):
                 busy_runs = [busy(x, r.data["cpu_count"]) for x in runs]
                 shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],

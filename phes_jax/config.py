@@ -506,6 +506,13 @@ def cpu_preset_files(env: str, exp: str = "E0") -> list[Path]:
     return [PRESET_DIR / f"{CPU_PRESET}.json"] + [p for p in (PRESET_DIR / f"{n}.json" for n in names) if p.is_file()]
 
 
+def cpu_preset_scope(path: Path) -> tuple[str, str | None]:
+    """The task and the experiment (``None``: every experiment) that a ``cpu_<env>.json`` or
+    ``cpu_<env>_<exp>.json`` preset of ``cpu_preset_files`` applies to."""
+    env, _, exp = path.stem.removeprefix(f"{CPU_PRESET}_").partition("_")
+    return env, exp or None
+
+
 def cpu_preset(env: str, exp: str = "E0") -> dict[str, Any]:
     """The CPU default of ``env`` trained as ``exp``: the files of ``cpu_preset_files`` merged in their order.
 
@@ -648,6 +655,7 @@ __all__ = [
     "CPU_PRESET",
     "cpu_preset",
     "cpu_preset_files",
+    "cpu_preset_scope",
     "EXPERIMENTS",
     "PRESET_DIR",
     "STATIC_KEYS",

@@ -142,9 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
         f"CPU default: without a GPU (--size auto) the preset is scaled down by {cfg.PRESET_DIR / 'cpu.json'}:\n"
         f"  {json.dumps(cpu)}\n"
         + "".join(
-            f"and for {' with --exp '.join(path.stem.split('_')[1:])} then by {path}:\n"
+            f"and for {env}{f' with --exp {exp}' if exp else ''} then by {path}:\n"
             f"  {json.dumps(cfg.load_preset(str(path)))}\n"
             for path in sorted(cfg.PRESET_DIR.glob(f"{cfg.CPU_PRESET}_*.json"))
+            for env, exp in [cfg.cpu_preset_scope(path)]
         )
     )
     p = Parser(

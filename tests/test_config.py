@@ -54,6 +54,10 @@ def test_a_tasks_cpu_preset_goes_over_the_cpu_default_and_the_cli_picks_it_by_ta
     names = [p.name for p in cfg.cpu_preset_files("FetchPush", "E1")]  # what the CLI names as it starts
     assert names == ["cpu.json", "cpu_FetchPush.json", "cpu_FetchPush_E1.json"]
     assert [p.name for p in cfg.cpu_preset_files("FetchReach", "E1")] == ["cpu.json"]
+    # the scope of each layer (what --help says it is for) inverts its name
+    layers = cfg.cpu_preset_files("FetchPush", "E1")[1:]
+    assert [cfg.cpu_preset_scope(p) for p in layers] == [("FetchPush", None), ("FetchPush", "E1")]
+    assert cfg.cpu_preset_scope(cfg.PRESET_DIR / "cpu_FetchPickAndPlace_E3.json") == ("FetchPickAndPlace", "E3")
     monkeypatch.setattr(run, "_on_cpu", lambda: True)
     for argv in (["--env", "FetchPush"], ["--set", "env=FetchPush"]):
         config = run.resolve_config(run.build_parser().parse_args(argv), None)

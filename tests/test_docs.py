@@ -272,6 +272,22 @@ def test_a_schedule_sweep_of_e1_runs_every_priority_pair_and_keeps_its_rows_apar
     assert len({cpu_schedule.key(r) for r in rows}) == 3 and cpu_schedule.key({**base, "exp": "E0"}) == cpu_schedule.key(base)
 
 
+def test_the_short_peers_table_keeps_a_points_strictest_stopping_rule(results_root):
+    def row(seed, sustain, wall):
+        return {"exp": "E1", "alpha": 0.6, "beta0": 0.4, "point": "16x40x256x10", "capacity": 100_000,
+                "sustain": sustain, "seed": seed, "physics": "mujoco-c", "wall_to_target_s": wall,
+                "env_steps": 500_000, "wall_s": wall, "curve": [{"success": 0.95}],
+                "load_average_1_5_15_after": [1.0, 1.0, 1.0]}  # fmt: skip
+
+    rows = [row(s, 3, 200.0 + s) for s in range(3)] + [row(s, 5, 190.0 + s) for s in range(3)]
+    rows.append(row(0, 8, 150.0))  # one seed at a stricter rule: too few for a row, so it hides nothing
+    write(results_root, "cpu_schedule_FetchPush_cpu.json", {"task": "FetchPush", "cpu_count": 2, "rows": rows})
+    full = [r[1] for r in table_rows(block("peers", results_root))]
+    short = [(r[1], r[2]) for r in table_rows(block("peers-summary", results_root))]
+    assert len(full) == 2 and any("mean of last 3 evals" in w for w in full)
+    assert len(short) == 1 and "mean of last 5 evals" in short[0][0] and short[0][1] == "191"
+
+
 def test_a_sustained_success_is_the_mean_of_the_last_evaluations_once_there_are_enough():
     values = [0.2, 0.95, 0.7, 0.9, 0.95, 0.92]  # one lucky evaluation at epoch 2
     assert run_report.first_sustained(values, 0.9, 1) == 1
