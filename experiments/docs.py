@@ -426,26 +426,36 @@ def agent_costs(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("bench_agent_*.json", "python -m experiments.bench_agent"))
 
 
-PROFILE_SHARE = 0.02  # groups of an update's operation time below this share are summed into one row
+PROFILE_SHARE = 0.02  # modules under this share of an update's operation time are summed into one row
+PROFILE_PASSES = ("forward (no grad)", "forward (grad)", "backward", "outside the networks")
 
 
 def agent_profile(ctx: Context) -> str:
-    """Where each network variant's update spends its operation time (``experiments.profile_agent``)."""
+    """Where each network variant's update spends its operation time (``experiments.profile_agent``), by module
+    (the innermost module of a group, actor and critic together), one column per pass."""
     rows = []
     for r in ctx.records("profile_agent*.json"):
         for variant, v in r.data["variants"].items():
             total = v["op_ms_per_update"]
-            head = (f"{variant} ({num(v['ms_per_update_untraced'], 2)} ms an update untraced, "
-                    f"{num(v['mflop_per_update'])} MFLOP)")  # fmt: skip
-            rest = 0.0
+            head = f"{variant} ({num(v['mflop_per_update'])} MFLOP)"
+            by_module: dict[str, dict[str, float]] = {}
             for name, ms in v["ms_per_update_by_group"].items():
-                if ms < PROFILE_SHARE * total:
-                    rest += ms
+                stage, path = name.split(": ", 1)
+                module = path.split("/")[-1]
+                module = f"{module}: attention step, residual" if module.startswith("block_") else module
+                by_module.setdefault(module, dict.fromkeys(PROFILE_PASSES, 0.0))[stage] += ms
+            ordered = sorted(by_module.items(), key=lambda kv: -sum(kv[1].values()))
+            rest = dict.fromkeys(PROFILE_PASSES, 0.0)
+            for module, passes in ordered:
+                if sum(passes.values()) < PROFILE_SHARE * total:
+                    rest = {k: rest[k] + passes[k] for k in PROFILE_PASSES}
                     continue
-                rows.append((r, [head, name, num(ms, 3), pct(ms / total)]))
-            rows.append((r, [head, f"the rest (groups under {pct(PROFILE_SHARE)} each)", num(rest, 3), pct(rest / total)]))
-            rows.append((r, [head, "all operations (every thread)", num(total, 3), "100%"]))
-    header = ["variant", "pass: module", "ms per update", "share"]
+                rows.append((r, [head, module, *(num(passes[k], 3) for k in PROFILE_PASSES),
+                                 pct(sum(passes.values()) / total)]))  # fmt: skip
+            rows.append((r, [head, f"the rest (modules under {pct(PROFILE_SHARE)} each)",
+                             *(num(rest[k], 3) for k in PROFILE_PASSES), pct(sum(rest.values()) / total)]))  # fmt: skip
+            rows.append((r, [head, "all operations (every thread)", *("" for _ in PROFILE_PASSES), num(total, 3)]))
+    header = ["variant", "module", *(f"{k}, ms" for k in PROFILE_PASSES), "share"]
     return tabled(ctx, header, rows, none_yet("profile_agent_*.json", "python -m experiments.profile_agent"))
 
 

@@ -160,18 +160,19 @@ def test_a_record_in_its_scripts_layout_gives_its_row(results_root, name, file, 
     assert row[:-1] == cells and row[-1].startswith(f"[`{file}`]")
 
 
-def test_an_update_profile_lists_its_large_groups_and_sums_the_small_ones(results_root):
-    groups = {"backward: AttentionActor/fusion/block_0": 6.0, "outside the networks: add": 3.0,
-              "backward: AttentionActor/head": 0.15, "forward (no grad): AttentionActor/head": 0.1}  # fmt: skip
+def test_an_update_profile_sums_each_module_per_pass_and_the_small_ones_into_one_row(results_root):
+    groups = {"backward: AttentionActor/fusion/block_0": 4.0, "forward (no grad): AttentionCritic/AttentionCritic"
+              ".features/fusion/block_0": 2.0, "outside the networks: add": 3.0,
+              "backward: AttentionActor/head/Dense_1": 0.15, "forward (grad): AttentionCritic.value/head/Dense_2": 0.1}
     variant = {"ms_per_update_untraced": 8.5, "ms_per_update_traced": 9.0, "op_ms_per_update": 9.25,
                "mflop_per_update": 1464.5, "ms_per_update_by_group": groups}  # fmt: skip
     write(results_root, "profile_agent_cpu.json", {"device_kind": "cpu", "variants": {"attn": variant}})
     rows = [r[1:-1] for r in table_rows(block("agent-profile", results_root))]
     assert rows == [
-        ["backward: AttentionActor/fusion/block_0", "6.000", "65%"],
-        ["outside the networks: add", "3.000", "32%"],
-        ["the rest (groups under 2% each)", "0.250", "3%"],
-        ["all operations (every thread)", "9.250", "100%"],
+        ["block_0: attention step, residual", "2.000", "0.000", "4.000", "0.000", "65%"],
+        ["add", "0.000", "0.000", "0.000", "3.000", "32%"],
+        ["the rest (modules under 2% each)", "0.000", "0.100", "0.150", "0.000", "3%"],
+        ["all operations (every thread)", "", "", "", "", "9.250"],
     ]
 
 
