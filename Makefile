@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 REF_VENV ?= .venv-ref
 
-.PHONY: install test test-fidelity test-quick run run-push run-push-e0 run-pnp evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
+.PHONY: install test test-fidelity test-quick run run-push run-push-e0 run-pnp run-pnp-e0 evaluate bench reference reference-venv peers-venv peers scripted-transfer fidelity ablation ablation-report docs gpu-bundle
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -38,8 +38,12 @@ run-push: install
 run-push-e0: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPush --until-success 0.9 --out runs/E0-FetchPush-$$(date +%Y%m%d-%H%M%S)
 
-# FetchPickAndPlace the same way (without a GPU: cpu.json, then cpu_FetchPickAndPlace.json).
+# FetchPickAndPlace the same way (without a GPU: cpu.json, then cpu_FetchPickAndPlace.json, E0's and E1's schedule:
+# the one point measured for E1 is E0's). run-pnp-e0: the baseline, E0, to its default --sustain 3.
 run-pnp: install
+	$(BIN)/python -m phes_jax.run --exp E1 --env FetchPickAndPlace --until-success 0.9 --sustain 5 --out runs/E1-FetchPickAndPlace-$$(date +%Y%m%d-%H%M%S)
+
+run-pnp-e0: install
 	$(BIN)/python -m phes_jax.run --exp E0 --env FetchPickAndPlace --until-success 0.9 --out runs/E0-FetchPickAndPlace-$$(date +%Y%m%d-%H%M%S)
 
 # A run's policies on its MJX env and on the original gymnasium-robotics envs: make evaluate RUN=runs/NAME

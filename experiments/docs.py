@@ -801,10 +801,14 @@ def peers(ctx: Context, files: bool = True) -> str:
                 shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
                                   [(x["wall_s"], max(c["success"] for c in x["curve"])) for x in runs], busy_runs)  # fmt: skip
-                what = f"phes_jax {exp} ({runs[0]['physics']}), {point}, buffer {capacity:.0e}".replace("+0", "")
-                what += f", mean of last {sustain} evals" if sustain > 1 else ""
-                rows.append((r.data["task"], r, [r.data["task"], f"{what}, {seed_list(x['seed'] for x in runs)}",
-                                                 *cells]))  # fmt: skip
+                buffer = f"buffer {capacity:.0e}".replace("+0", "")
+                if files:
+                    what = f"phes_jax {exp} ({runs[0]['physics']}), {point}, {buffer}"
+                    what += f", mean of last {sustain} evals" if sustain > 1 else ""
+                    what += f", {seed_list(x['seed'] for x in runs)}"
+                else:  # the README's short table: the experiment, schedule and stopping rule only
+                    what = f"phes_jax {exp.split()[0]}, {point}, {buffer}" + (f", mean of {sustain}" if sustain > 1 else "")
+                rows.append((r.data["task"], r, [r.data["task"], what, *cells]))
     for (name, task), records in sorted(peer_runs(ctx).items()):
         d = [x.data for x in records]
         busy_runs = [busy(x, x["cpu_count"]) for x in d]

@@ -286,7 +286,7 @@ def test_the_short_peers_table_keeps_a_points_strictest_stopping_rule(results_ro
     full = [r[1] for r in table_rows(block("peers", results_root))]
     short = [(r[1], r[2]) for r in table_rows(block("peers-summary", results_root))]
     assert len(full) == 2 and any("mean of last 3 evals" in w for w in full)
-    assert len(short) == 1 and "mean of last 5 evals" in short[0][0] and short[0][1] == "191"
+    assert len(short) == 1 and short[0][0] == "phes_jax E1, 16x40x256x10, buffer 1e5, mean of 5" and short[0][1] == "191"
 
 
 def test_a_sustained_success_is_the_mean_of_the_last_evaluations_once_there_are_enough():
