@@ -427,12 +427,13 @@ def agent_costs(ctx: Context) -> str:
 
 
 PROFILE_SHARE = 0.02  # modules under this share of an update's operation time are summed into one row
-PROFILE_PASSES = ("forward (no grad)", "forward (grad)", "backward", "outside the networks")
 
 
 def agent_profile(ctx: Context) -> str:
     """Where each network variant's update spends its operation time (``experiments.profile_agent``), by module
     (the innermost module of a group, actor and critic together), one column per pass."""
+    from experiments.profile_agent import STAGES as PROFILE_PASSES  # the passes its groups are named by
+
     rows = []
     for r in ctx.records("profile_agent*.json"):
         for variant, v in r.data["variants"].items():

@@ -42,7 +42,9 @@ from experiments import bench_agent  # noqa: E402
 from phes_jax import ddpg, networks, report  # noqa: E402
 
 SCAN_PREFIX = "jit(run)/while/body/closed_call/"
-PASSES = (("transpose(jvp(", "backward"), ("jvp(", "forward (grad)"))
+# the passes an operation is attributed to, as group names start
+STAGES = ("forward (no grad)", "forward (grad)", "backward", "outside the networks")
+PASSES = (("transpose(jvp(", STAGES[2]), ("jvp(", STAGES[1]))
 
 
 def op_names(hlo_text: str) -> dict[str, str]:
@@ -63,7 +65,7 @@ def group(op_name: str, depth: int) -> str:
     m = re.fullmatch(r"(transpose\(jvp\(|jvp\()?([^/]*?)\)*((?:/.*)?)", op_name.removeprefix(SCAN_PREFIX))
     parts = (m.group(2) + m.group(3)).split("/")
     # Flax modules are named by their classes (capitalised); other scopes are the losses, optimiser and targets.
-    stage = dict(PASSES).get(m.group(1), "forward (no grad)" if parts[0][:1].isupper() else "outside the networks")
+    stage = dict(PASSES).get(m.group(1), STAGES[0] if parts[0][:1].isupper() else STAGES[3])
     kept = parts[:-1][:depth] or parts
     return f"{stage}: {'/'.join(kept)}"
 
