@@ -10,12 +10,53 @@ os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import functools  # noqa: E402
+import resource  # noqa: E402
 
+import jax  # noqa: E402
 import pytest  # noqa: E402
 
 FETCH_TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 # Cheaper XLA:CPU code generation for training subprocesses: compiling dominates these short runs.
 FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
+
+
+# Where each test's time goes, as properties of its test case in ``pytest --junitxml`` (read by
+# ``experiments.test_times``): seconds lowering and compiling JAX programs in this process (tracing, whose events
+# nest, is not counted), and CPU seconds of the child processes it waited for (training runs, the side
+# environment), setup and teardown included.
+COMPILE_EVENTS = frozenset(
+    {
+        "/jax/core/compile/jaxpr_to_mlir_module_duration",
+        "/jax/core/compile/backend_compile_duration",
+    }
+)
+_compile_s = [0.0]
+
+
+def _count_compile(event: str, duration: float, **_) -> None:
+    if event in COMPILE_EVENTS:
+        _compile_s[0] += duration
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compile)
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    item.time_start = (_compile_s[0], _children_cpu_s())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    if call.when == "teardown" and hasattr(item, "time_start"):
+        compile0, children0 = item.time_start
+        item.user_properties += [("compile_s", _compile_s[0] - compile0), ("children_cpu_s", _children_cpu_s() - children0)]
+    yield
 
 
 @functools.lru_cache(maxsize=None)
