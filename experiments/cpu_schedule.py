@@ -198,7 +198,7 @@ def method(row: dict[str, Any]) -> str:
 
 def key(row: dict[str, Any]) -> tuple[Any, ...]:
     """What identifies a row: a new measurement of the same key replaces it."""
-    return (method(row), row["point"], row["capacity"], sustain_of(row), row["seed"])
+    return (method(row), row["point"], row["capacity"], row["target"], sustain_of(row), row["seed"])
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
@@ -207,18 +207,18 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     envs (that of the run's last epoch, which is later than the target's where the run went on), and the host (rows
     measured before runs recorded it: "not recorded")."""
     header = ["experiment", "envs x updates x batch x cycles", "buffer", "sampled / new", "seed",
-              "target: mean of last",
+              "target: success / mean of last",
               "wall clock to target (s)",
               "env steps", "env steps/s", "played after epoch", "played: project", "played: original",
               "load at start / end", "host"]  # fmt: skip
     body = [
-        [method(r), r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]), str(sustain_of(r)),
+        [method(r), r["point"], f"{r['capacity']:.0e}".replace("+0", ""), f"{r['ratio']:.1f}", str(r["seed"]), f"{r['target']:g} / {sustain_of(r)}",
          f"{r['wall_to_target_s']:.0f}" if r["reached"] else f"not in {r['wall_s']:.0f}",
          f"{r['env_steps']:,.0f}", f"{r['sps_median']:,.0f}", str(r["played_after_epoch"]), f"{r['played_mjx']:.2f}",
          f"{r['played_original']:.2f}",
          f"{r['load_average_1_5_15_before'][0]:.1f} / {r['load_average_1_5_15_after'][0]:.1f}", report.host_label(r)]
         for r in sorted(rows, key=lambda r: (method(r), r["num_envs"], r["updates_per_cycle"], r["batch_size"],
-                                             r["cycles_per_epoch"], r["capacity"], sustain_of(r), r["seed"]))
+                                             r["cycles_per_epoch"], r["capacity"], r["target"], sustain_of(r), r["seed"]))
     ]  # fmt: skip
     return markdown_table(header, body)
 

@@ -267,16 +267,18 @@ def test_a_schedule_sweep_of_e1_runs_every_priority_pair_and_keeps_its_rows_apar
     assert sets == ["replay.capacity=100000", "replay.alpha=0.8", "replay.beta0=0.4"]
     assert "replay.alpha" not in " ".join(cpu_schedule.run_args("FetchPush", point, 1, 50, 100))
     # an old row (no "exp") is E0's; E1 rows at other exponents, and E0's, are other keys, so none replaces another
-    base = {"point": "16x40x256x10", "capacity": 100_000, "sustain": 3, "seed": 0}
-    rows = [base, {**base, "exp": "E1", "alpha": 0.6, "beta0": 0.4}, {**base, "exp": "E1", "alpha": 0.8, "beta0": 0.4}]
-    assert [cpu_schedule.method(r) for r in rows] == ["E0", "E1 (alpha 0.6, beta0 0.4)", "E1 (alpha 0.8, beta0 0.4)"]
-    assert len({cpu_schedule.key(r) for r in rows}) == 3 and cpu_schedule.key({**base, "exp": "E0"}) == cpu_schedule.key(base)
+    # and a stricter target is another key too
+    base = {"point": "16x40x256x10", "capacity": 100_000, "target": 0.9, "sustain": 3, "seed": 0}
+    rows = [base, {**base, "exp": "E1", "alpha": 0.6, "beta0": 0.4}, {**base, "exp": "E1", "alpha": 0.8, "beta0": 0.4},
+            {**base, "target": 0.95}]  # fmt: skip
+    assert [cpu_schedule.method(r) for r in rows] == ["E0", "E1 (alpha 0.6, beta0 0.4)", "E1 (alpha 0.8, beta0 0.4)", "E0"]
+    assert len({cpu_schedule.key(r) for r in rows}) == 4 and cpu_schedule.key({**base, "exp": "E0"}) == cpu_schedule.key(base)
 
 
 def test_the_short_peers_table_keeps_a_points_strictest_stopping_rule(results_root):
-    def row(seed, sustain, wall):
+    def row(seed, sustain, wall, target=0.9):
         return {"exp": "E1", "alpha": 0.6, "beta0": 0.4, "point": "16x40x256x10", "capacity": 100_000,
-                "sustain": sustain, "seed": seed, "physics": "mujoco-c", "wall_to_target_s": wall,
+                "target": target, "sustain": sustain, "seed": seed, "physics": "mujoco-c", "wall_to_target_s": wall,
                 "env_steps": 500_000, "wall_s": wall, "curve": [{"success": 0.95}],
                 "load_average_1_5_15_after": [1.0, 1.0, 1.0]}  # fmt: skip
 
@@ -287,6 +289,13 @@ def test_the_short_peers_table_keeps_a_points_strictest_stopping_rule(results_ro
     short = [(r[1], r[2]) for r in table_rows(block("peers-summary", results_root))]
     assert len(full) == 2 and any("mean of last 3 evals" in w for w in full)
     assert len(short) == 1 and short[0][0] == "phes_jax E1, 16x40x256x10, buffer 1e5, mean of 5" and short[0][1] == "191"
+    # a higher target is stricter than a longer mean at 90%, and both tables name it
+    rows += [row(s, 2, 300.0 + s, target=0.95) for s in range(3)]
+    write(results_root, "cpu_schedule_FetchPush_cpu.json", {"task": "FetchPush", "cpu_count": 2, "rows": rows})
+    full = [r[1] for r in table_rows(block("peers", results_root))]
+    short = [(r[1], r[2]) for r in table_rows(block("peers-summary", results_root))]
+    assert len(full) == 3 and any("mean of last 2 evals at 95%" in w for w in full)
+    assert short == [("phes_jax E1, 16x40x256x10, buffer 1e5, mean of 2 at 95%", "301")]
 
 
 def test_a_sustained_success_is_the_mean_of_the_last_evaluations_once_there_are_enough():
