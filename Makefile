@@ -14,14 +14,18 @@ install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[test,warp]"
 
 # the side environment too: tests/test_evaluate.py plays the original envs in it
+# test files run in TEST_WORKERS processes (pytest-xdist), each file whole in one of them, so the envs
+# tests/conftest.py compiles once per process and each file's module fixtures are built once
+TEST_WORKERS ?= 2
+
 test: install reference-venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-fidelity: install
 	$(BIN)/python -m pytest -q -m mjx_replay tests/test_fetch_env.py
 
 test-quick: install reference-venv
-	$(BIN)/python -m pytest -q -m "not slow and not mjx_replay"
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not mjx_replay"
 
 # FetchReach with the physics env.impl=auto picks: without a GPU, MuJoCo's C engine and the small CPU default
 # (experiments/presets/cpu.json; its wall clock: docs/BENCHMARKS.md); on a CUDA GPU, MJX-Warp and the full preset.

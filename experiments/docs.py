@@ -32,9 +32,10 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+from experiments import test_times
 from phes_jax import config as cfg
 from phes_jax import networks
-from phes_jax.report import SUCCESS, markdown_table
+from phes_jax.report import SUCCESS, TARGET, markdown_table
 
 PROG = "experiments.docs"
 ROOT = Path(__file__).resolve().parents[1]
@@ -460,6 +461,42 @@ def agent_profile(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("profile_agent_*.json", "python -m experiments.profile_agent"))
 
 
+def test_runs(ctx: Context) -> str:
+    """Each measured ``make test`` on a fresh clone (``experiments.test_times``): install, tests, outcome, host."""
+    rows = [
+        (r, [f"`{d['label']}`", f"`{d['commit'][:7]}`", f"{d['host']['cpu']}, {d['host']['cpus']} CPUs",
+             " / ".join(f"{x:.1f}" for x in (d["load_average_1_5_15_before"][0], d["load_average_1_5_15_after"][0])),
+             num(d["install_s"]), num(d["make_test_s"]), num(d["install_s"] + d["make_test_s"]), num(d["pytest_s"]),
+             f"{d['test_count'] - d['failures'] - d['errors'] - d['skipped']} / {d['test_count']}"])
+        for r in ctx.records("test_times_*.json")
+        for d in [r.data]
+    ]  # fmt: skip
+    header = ["record", "commit", "host", "1-min load before / after", "install, s", "make test, s", "in all, s",
+              "pytest's total, s", "passed / tests"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("test_times_*.json", f"python -m {test_times.PROG}"))
+
+
+def test_files(ctx: Context) -> str:
+    """Seconds per test file in each ``experiments.test_times`` record, split into compiling and child processes."""
+    records = ctx.records("test_times_*.json")
+    if not records:
+        return none_yet("test_times_*.json", f"python -m {test_times.PROG}")
+    files = [test_times.by_file(r.data["tests"]) for r in records]
+    names = sorted(set().union(*files), key=lambda f: -files[0].get(f, {}).get("s", 0.0))
+    totals = [{k: sum(f[n][k] for n in f) for k in ("tests", *test_times.COLUMNS[1:])} for f in files]
+    rows = []
+    for name, cells in [*((n, [f.get(n) for f in files]) for n in names), ("all tests", totals)]:
+        row = [f"`{name}`" if name != "all tests" else name]
+        for c in cells:
+            row += ["-"] * 4 if c is None else [num(c["tests"]), *(num(c[k]) for k in test_times.COLUMNS[1:])]
+        rows.append(row)
+    header = ["file"]
+    for r in records:
+        label = r.data["label"]
+        header += [f"{label}: tests", f"{label}: s", f"{label}: compiling, s", f"{label}: child CPU, s"]
+    return markdown_table(header, rows)
+
+
 def compile_split(ctx: Context) -> str:
     """The evaluation rollout's share of the epoch's compile (``experiments.compile_split``)."""
     rows = [
@@ -788,16 +825,19 @@ def peers(ctx: Context, files: bool = True) -> str:
     rows: list[tuple[str, Record, list[str]]] = []
     shared: list[bool] = []  # each run's busy(): whether the table needs its note
     for r in ctx.records("cpu_schedule_*.json"):
-        by_point: dict[tuple[str, str, int, int], list[dict[str, Any]]] = {}
+        by_point: dict[tuple[str, str, int, float, int], list[dict[str, Any]]] = {}
         for row in r.data["rows"]:
-            by_point.setdefault((sweep.method(row), row["point"], row["capacity"], sweep.sustain_of(row)), []).append(row)
+            rule = (row["target"], sweep.sustain_of(row))
+            by_point.setdefault((sweep.method(row), row["point"], row["capacity"], *rule), []).append(row)
         # the short table (files=False) keeps, of a point measured with several stopping rules, the strictest
-        strictest: dict[tuple[str, str, int], int] = {}
-        for (exp, point, capacity, sustain), runs in by_point.items():
+        # (the highest target, then the longest mean)
+        strictest: dict[tuple[str, str, int], tuple[float, int]] = {}
+        for (exp, point, capacity, target, sustain), runs in by_point.items():
             if len(runs) >= 3:
-                strictest[exp, point, capacity] = max(sustain, strictest.get((exp, point, capacity), 0))
-        for (exp, point, capacity, sustain), runs in by_point.items():
-            if len(runs) >= 3 and (files or sustain == strictest[exp, point, capacity]):
+                strictest[exp, point, capacity] = max((target, sustain), strictest.get((exp, point, capacity), (0, 0)))
+        for (exp, point, capacity, target, sustain), runs in by_point.items():
+            at = f" at {pct(target)}" if target != TARGET else ""
+            if len(runs) >= 3 and (files or (target, sustain) == strictest[exp, point, capacity]):
                 busy_runs = [busy(x, r.data["cpu_count"]) for x in runs]
                 shared += busy_runs
                 cells = to_target([x["wall_to_target_s"] for x in runs], [x["env_steps"] for x in runs],
@@ -805,10 +845,11 @@ def peers(ctx: Context, files: bool = True) -> str:
                 buffer = f"buffer {capacity:.0e}".replace("+0", "")
                 if files:
                     what = f"phes_jax {exp} ({runs[0]['physics']}), {point}, {buffer}"
-                    what += f", mean of last {sustain} evals" if sustain > 1 else ""
+                    what += f", mean of last {sustain} evals{at}" if sustain > 1 else (f", first eval{at}" if at else "")
                     what += f", {seed_list(x['seed'] for x in runs)}"
                 else:  # the README's short table: the experiment, schedule and stopping rule only
-                    what = f"phes_jax {exp.split()[0]}, {point}, {buffer}" + (f", mean of {sustain}" if sustain > 1 else "")
+                    what = f"phes_jax {exp.split()[0]}, {point}, {buffer}"
+                    what += f", mean of {sustain}{at}" if sustain > 1 else (f", first{at}" if at else "")
                 rows.append((r.data["task"], r, [r.data["task"], what, *cells]))
     for (name, task), records in sorted(peer_runs(ctx).items()):
         d = [x.data for x in records]
@@ -970,6 +1011,8 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "agent": agent_costs,
     "agent-profile": agent_profile,
     "compile": compile_split,
+    "test-runs": test_runs,
+    "test-files": test_files,
     "render": render_costs,
     "policy-precision": policy_precision,
     "scaling": scaling,
