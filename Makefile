@@ -13,11 +13,11 @@ $(BIN)/python:
 install: $(BIN)/python
 	$(BIN)/pip install -q -e ".[test,warp]"
 
-# the side environment too: tests/test_evaluate.py plays the original envs in it
 # test files run in TEST_WORKERS processes (pytest-xdist), each file whole in one of them, so the envs
 # tests/conftest.py compiles once per process and each file's module fixtures are built once
 TEST_WORKERS ?= 2
 
+# the side environment too: tests/test_evaluate.py plays the original envs in it
 test: install reference-venv
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 

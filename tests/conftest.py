@@ -1,4 +1,5 @@
-"""Test setup: CPU only, float32, offscreen MuJoCo rendering, and one compiled Fetch env per task and physics per session.
+"""Test setup: CPU only, float32, offscreen MuJoCo rendering, one compiled Fetch env per task and physics per test
+process, and each test's compile and child-process seconds recorded for ``experiments.test_times``.
 
 Tests that need physics but do not test an MJX implementation step MuJoCo's C engine (``impl="c"``).
 """
@@ -61,7 +62,8 @@ def pytest_runtest_makereport(item, call):
 
 @functools.lru_cache(maxsize=None)
 def fetch_env(name: str, impl: str = "c"):
-    """One env object per task and physics implementation per session, so jitted functions keyed on it compile once."""
+    """One env object per task and physics implementation per test process, so jitted functions keyed on it compile
+    once."""
     import envs
 
     return envs.make(name, impl=impl)
@@ -77,7 +79,8 @@ def reference():
 
 @functools.lru_cache(maxsize=None)
 def fetch_run(name: str, impl: str = "c"):
-    """Every recorded run, a divergence kick and 16 random-action episodes of ``name`` on ``impl``, once per session."""
+    """Every recorded run, a divergence kick and 16 random-action episodes of ``name`` on ``impl``, once per test
+    process."""
     from envs.fetch import fidelity
 
     arrays, meta = reference()
