@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterable, Sequence
 from experiments import test_times
 from phes_jax import config as cfg
 from phes_jax import networks
-from phes_jax.report import SUCCESS, TARGET, markdown_table
+from phes_jax.report import SUCCESS, TARGET, host_label, markdown_table
 
 PROG = "experiments.docs"
 ROOT = Path(__file__).resolve().parents[1]
@@ -464,7 +464,7 @@ def agent_profile(ctx: Context) -> str:
 def test_runs(ctx: Context) -> str:
     """Each measured ``make test`` on a fresh clone (``experiments.test_times``): install, tests, outcome, host."""
     rows = [
-        (r, [f"`{d['label']}`", f"`{d['commit'][:7]}`", f"{d['host']['cpu']}, {d['host']['cpus']} CPUs",
+        (r, [f"`{d['label']}`", f"`{d['commit'][:7]}`", host_label(d),
              " / ".join(f"{x:.1f}" for x in (d["load_average_1_5_15_before"][0], d["load_average_1_5_15_after"][0])),
              num(d["install_s"]), num(d["make_test_s"]), num(d["install_s"] + d["make_test_s"]), num(d["pytest_s"]),
              f"{d['test_count'] - d['failures'] - d['errors'] - d['skipped']} / {d['test_count']}"])
