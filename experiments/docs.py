@@ -956,7 +956,7 @@ def headline(ctx: Context) -> str:
     rows = [(r, cells) for r, cells in rows if r.model == "current" or cells[0] not in current]
     link = ctx.link(ctx.root / "docs" / "BENCHMARKS.md")
     table = tabled(ctx, ["what", "figure", "device", "physics"], rows, "No speed figures yet.", files=False)
-    return f"{table}\n\nEvery table, how it was measured and how to measure it anew: [docs/BENCHMARKS.md]({link})."
+    return f"{table}\n\nEvery table, how it was measured, how to repeat it: [docs/BENCHMARKS.md]({link})."
 
 
 def ablation_results(ctx: Context) -> str:
