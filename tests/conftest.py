@@ -7,10 +7,6 @@ Tests that need physics but do not test an MJX implementation step MuJoCo's C en
 import os
 
 os.environ["JAX_PLATFORMS"] = "cpu"
-# Cheaper XLA:CPU code generation for the test process and its training subprocesses: compiling dominates the
-# suite's small programs (a user's own XLA_FLAGS win).
-FAST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-os.environ.setdefault("XLA_FLAGS", FAST_XLA_FLAGS)
 # before any test module imports MuJoCo (which picks its GL backend on import), as phes_jax.render does
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -21,7 +17,8 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 FETCH_TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
-FAST_ENV = {**os.environ, "XLA_FLAGS": FAST_XLA_FLAGS}  # for training subprocesses
+# Cheaper XLA:CPU code generation for training subprocesses: compiling dominates these short runs.
+FAST_ENV = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
 
 
 # Where each test's time goes, as properties of its test case in ``pytest --junitxml`` (read by
