@@ -144,7 +144,7 @@ docs: install $(RENDER_FIGURES)
 # The MuJoCo viewer (experimental/), MJX's test data and the asset trees of non-Fetch robots are left out
 # to keep the bundle small (gymnasium_robotics imports pettingzoo for its multi-agent envs at import time,
 # so it is packed too).
-WARP_PARTS ?= 7
+WARP_PARTS ?= 9
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
