@@ -810,15 +810,21 @@ def transfer_section(ctx: Context) -> str:
         f"`Fetch*-{evaluate.ORIGINAL_VERSION}` (MuJoCo C), the same episodes per seed on both "
         "(`python -m phes_jax.evaluate`); success is the last step within the task's threshold on both."
     )
-    rows, facts, missing = [], [], []
+    rows, facts, missing, original_only = [], [], [], []
     for task in ctx.grid.task_names:
         for name in ctx.grid.experiments:
             r = ctx.get(task, name)
             if r is None or task not in ablation.FETCH_TASKS:
                 continue
             t = r.transfer
-            if t is None or not all(b in t for b in evaluate.BACKENDS):
+            if t is None or "gymnasium" not in t:
                 missing.append(f"{task} {name}")
+                continue
+            if "mjx" not in t:  # played on the original alone (evaluate --backend gymnasium)
+                original = np.asarray(t["gymnasium"]["success"])
+                rows.append([task, name, str(t["epoch"]), str(t["episodes"]), "not played",
+                             str(iqm(original, ctx.reps, ctx.seed)), "-", "-", "-"])  # fmt: skip
+                original_only.append(f"{task} {name}")
                 continue
             mjx, original = (np.asarray(t[b]["success"]) for b in evaluate.BACKENDS)
             losing = int(np.sum(original < (1 - evaluate.LOSS_FLAG) * mjx))
@@ -839,6 +845,8 @@ def transfer_section(ctx: Context) -> str:
     ]  # fmt: skip
     parts = [head, markdown_table(header, rows) if rows else "No main experiment has been played on the original yet."]
     parts += [f"- {fact}" for fact in facts]
+    if original_only:
+        parts.append(f"- Played on the original only, not on their MJX env: {', '.join(original_only)}.")
     if missing:
         parts.append(f"- Not played on the original yet: {', '.join(missing)}.")
     return "\n\n".join(parts)

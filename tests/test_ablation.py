@@ -652,6 +652,22 @@ def test_report_transfer_table_and_findings(fabricated):
     assert "Not played on the original yet: FetchPush E2." in section
 
 
+def test_report_transfer_row_of_a_policy_played_on_the_original_only(tmp_path):
+    grid = ablation.load_grid()
+    fabricate(tmp_path, grid, "FetchPickAndPlace", "E3", [[0.5] * 5, [0.9] * 5])
+    original = [0.94, 0.88, 0.84, 0.91, 0.88]  # IQM of the middle three: 0.890
+    (tmp_path / "FetchPickAndPlace" / "E3" / ablation.TRANSFER_FILE).write_text(json.dumps({
+        "env": "FetchPickAndPlace", "epoch": 2, "episodes": 100, "seed": 0, "runs": [f"seed {i}" for i in range(5)],
+        "gymnasium": {"success": original, "mean": float(np.mean(original)), "env_id": "FetchPickAndPlace-v4"},
+    }))  # fmt: skip
+    text = ablation_report.build(tmp_path, grid, reps=REPS).read_text()
+    section = text.split("## The policies on the original environments", 1)[1].split("\n## ", 1)[0]
+    row = next(line for line in section.splitlines() if line.startswith("| FetchPickAndPlace | E3 |")).split(" | ")
+    assert row[2:5] == ["2", "100", "not played"] and row[5].startswith("0.890 [") and row[6:] == ["-", "-", "- |"]
+    assert "Played on the original only, not on their MJX env: FetchPickAndPlace E3." in section
+    assert "Not played on the original yet" not in section
+
+
 def test_report_of_no_results_lists_every_pair_as_not_run(tmp_path):
     grid = ablation.load_grid()
     text = ablation_report.build(tmp_path, grid).read_text()
