@@ -429,20 +429,24 @@ def test_sweep_points_are_kept_apart_and_a_divergence_stops_the_run(legs):
     assert set(json.loads((out / run.SUMMARY_FILE).read_text())["points"]) == {"ddpg.gamma=0.98", "ddpg.gamma=3e+16"}
 
 
-# FetchReach on each physics the trainer runs on a CPU: MuJoCo C (what "auto" picks here) and MJX-Warp
+# FetchReach on each physics the trainer runs on a CPU: MuJoCo C (what "auto" picks here) and MJX-Warp, with
+# the episode length each runs at. MJX-Warp's CPU kernels take ~0.4 s a control step for these 4 worlds, so its
+# episodes are cut to 10 steps (a 50-step epoch of rollout and evaluation took ~43 s; 10 steps leave the kill
+# ~8 s of the second epoch to land in); MuJoCo C keeps the task's 50.
 PHYSICS = [
-    pytest.param(([], "c", "mujoco-c"), id="mujoco-c"),
-    pytest.param((["--set", "env.impl=warp"], "warp", "mjx-warp"), id="mjx-warp", marks=pytest.mark.warp),
+    pytest.param(([], "c", "mujoco-c", 50), id="mujoco-c"),
+    pytest.param((["--set", "env.impl=warp", "--set", "env.episode_length=10"], "warp", "mjx-warp", 10),
+                 id="mjx-warp", marks=pytest.mark.warp),  # fmt: skip
 ]
 
 
 @pytest.fixture(scope="module")
 def fetch_reach(request, tmp_path_factory):
-    """FetchReach on one physics (``request.param``: overrides, impl, physics), two epochs under two vmapped
-    seeds: a whole run, and the same run SIGKILLed once it has checkpointed its first epoch. The two processes
-    run at once (each compiles its epoch, mostly on one core) and share a compile cache, as runs of
+    """FetchReach on one physics (``request.param``: overrides, impl, physics, episode length), two epochs under
+    two vmapped seeds: a whole run, and the same run SIGKILLed once it has checkpointed its first epoch. The two
+    processes run at once (each compiles its epoch, mostly on one core) and share a compile cache, as runs of
     phes_jax.run do by default; the resume of the killed one is the test's."""
-    overrides, impl, physics = request.param
+    overrides, impl, physics, steps = request.param
     base = tmp_path_factory.mktemp(f"reach-{impl}")
     argv = [
         sys.executable, "-m", "phes_jax.run", "--exp", "E0", "--env", "FetchReach", "--num-envs", "2", "--seeds", "2",
@@ -467,7 +471,7 @@ def fetch_reach(request, tmp_path_factory):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    return {"argv": argv, "base": base, "impl": impl, "physics": physics, "whole": whole,
+    return {"argv": argv, "base": base, "impl": impl, "physics": physics, "steps": steps, "whole": whole,
             "whole_rc": reference.returncode, "whole_stderr": log.read_text(), "killed": killed,
             "killed_rc": victim.returncode}  # fmt: skip
 
@@ -488,7 +492,7 @@ def test_fetch_reach_end_to_end_with_vmapped_seeds(fetch_reach):
     assert [(r["epoch"], r["seed"]) for r in rows] == [(e, s) for e in (1, 2) for s in (0, 1)]
     assert all(r["train/overflow"] == 0.0 for r in rows)
     assert all(0.0 <= r["eval/success"] <= 1.0 and r["train/diverged"] == 0.0 for r in rows)
-    assert rows[0]["train/env_steps"] == 2 * 50 and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]
+    assert rows[0]["train/env_steps"] == 2 * fetch_reach["steps"] and rows[0]["train/q_mean"] != rows[1]["train/q_mean"]
 
 
 @pytest.mark.slow

@@ -94,12 +94,19 @@ def rollout(env: FetchEnv, state: State, actions: jax.Array) -> dict[str, jax.Ar
     }
 
 
+def replay(
+    env: FetchEnv, qpos: jax.Array, qvel: jax.Array, goal: jax.Array, actions: jax.Array
+) -> dict[str, jax.Array]:
+    """:func:`rollout` of ``actions`` from :func:`state_at` ``qpos``/``qvel``/``goal``, in one program: MJX-JAX
+    then compiles the start's forward pass with the steps (on a CPU ~35% less compile than as two programs)."""
+    return rollout(env, state_at(env, qpos, qvel, goal), actions)
+
+
 # MJX-JAX: one episode at a time (on a CPU a vmapped MJX-JAX rollout of a few dozen episodes
 # runs for tens of minutes, one env at a time takes seconds per episode after one compile).
 # MuJoCo C and MJX-Warp: every episode in one vmapped rollout (one host callback, or one call of
 # Warp's CPU kernels, which cost per call, hardly per world, steps them all).
-_rollout = jax.jit(rollout, static_argnums=0)
-_state_at = jax.jit(state_at, static_argnums=0)
+_replay = jax.jit(replay, static_argnums=0)
 _reset = jax.jit(lambda env, rng: env.reset(rng), static_argnums=0)
 _batch_rollout = jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)), static_argnums=0)
 _batch_state_at = jax.jit(jax.vmap(state_at, in_axes=(None, 0, 0, 0)), static_argnums=0)
@@ -137,16 +144,15 @@ def run_task(env: FetchEnv, arrays: dict[str, np.ndarray], meta: dict, n_random:
     actions.append(rng.uniform(-1, 1, (T, A)))
     actions = np.concatenate([np.stack(actions), rng.uniform(-1, 1, (n_random, T, A))])
     resets = [_reset(env, k) for k in jax.random.split(jax.random.PRNGKey(seed), n_random)]
+    qpos = np.stack([q for q, _ in starts] + [np.asarray(r.pipeline_state.qpos) for r in resets])
+    qvel = np.stack([v for _, v in starts] + [np.asarray(r.pipeline_state.qvel) for r in resets])
+    goal = np.stack(goals + [np.asarray(r.obs["desired_goal"]) for r in resets]).astype(np.float32)
     if env.config.impl != "jax":
         if env.config.impl == "warp" and len(actions) > env.config.worlds:
             raise ValueError(f"{len(actions)} episodes in one rollout need the env built with worlds >= {len(actions)}")
-        qpos = np.stack([q for q, _ in starts] + [np.asarray(r.pipeline_state.qpos) for r in resets])
-        qvel = np.stack([v for _, v in starts] + [np.asarray(r.pipeline_state.qvel) for r in resets])
-        goal = np.stack(goals + [np.asarray(r.obs["desired_goal"]) for r in resets]).astype(np.float32)
         out = jax.tree.map(np.asarray, _batch_rollout(env, _batch_state_at(env, qpos, qvel, goal), actions))
     else:
-        states = [_state_at(env, q, v, g) for (q, v), g in zip(starts, goals)] + resets
-        paths = [jax.tree.map(np.asarray, _rollout(env, st, a)) for st, a in zip(states, actions)]
+        paths = [jax.tree.map(np.asarray, _replay(env, *episode)) for episode in zip(qpos, qvel, goal, actions)]
         out = jax.tree.map(lambda *x: np.stack(x), *paths)
     names.append("kick")
     k = len(names)
