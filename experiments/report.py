@@ -31,7 +31,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from rliable import library as rly  # noqa: E402
-from rliable import metrics  # noqa: E402
 
 from experiments import ablation, attention_plot  # noqa: E402
 from phes_jax import config as cfg  # noqa: E402
@@ -221,8 +220,27 @@ class Estimate:
         return self.low <= other.high and other.low <= self.high
 
 
+# rliable's two statistics, computed as rliable computes them (tests/test_ablation.py: equal to the bit on tied,
+# untied and unequal-sized samples) but without scipy's per-call argument handling, which costs ~20x the
+# arithmetic when the bootstrap calls a statistic on each of thousands of resamples of a handful of seeds.
 def _iqm(scores: np.ndarray) -> np.ndarray:
-    return np.array([metrics.aggregate_iqm(scores)])
+    """``metrics.aggregate_iqm``: scipy's 25% trimmed mean over runs and tasks (partition, then the mean)."""
+    a = np.ravel(scores)
+    low = int(0.25 * a.size)
+    return np.array([np.mean(np.partition(a, (low, a.size - low - 1))[low : a.size - low])])
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.floating:
+    """``metrics.probability_of_improvement``: per task the Mann-Whitney U of ``x`` over ``y`` (pairs won, ties
+    counted a half) over the pairs, 0.5 where the two columns are equal; the mean over tasks."""
+    per_task = []
+    for a, b in zip(x.T, y.T):
+        if np.array_equal(a, b):
+            per_task.append(0.5)
+            continue
+        u = np.sum(a[:, None] > b[None, :]) + 0.5 * np.sum(a[:, None] == b[None, :])
+        per_task.append(u / (len(a) * len(b)))
+    return np.mean(per_task)
 
 
 def _median(scores: np.ndarray) -> np.ndarray:
@@ -278,8 +296,10 @@ def iqm(values: np.ndarray, reps: int, seed: int) -> Estimate:
 
 def improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Estimate:
     """Probability that a run of ``x`` beats one of ``y``, ``[seeds, tasks]`` each, averaged over tasks."""
+    if np.isnan(x).any() or np.isnan(y).any():
+        raise ValueError("probability of improvement of scores with NaN: no order between a NaN and a score")
     return estimate(
-        (np.asarray(x, np.float64), np.asarray(y, np.float64)), metrics.probability_of_improvement, reps, seed
+        (np.asarray(x, np.float64), np.asarray(y, np.float64)), _improvement, reps, seed
     )
 
 

@@ -668,6 +668,25 @@ def test_report_transfer_row_of_a_policy_played_on_the_original_only(tmp_path):
     assert "Not played on the original yet" not in section
 
 
+def test_report_statistics_equal_rliables_to_the_bit():
+    """The report's IQM and probability of improvement are rliable's, on ties, unequal sample sizes, equal
+    columns and several tasks; the bootstrap calls them on every resample."""
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        runs_x, runs_y, tasks = rng.integers(1, 9), rng.integers(1, 9), rng.integers(1, 4)
+        x = rng.integers(0, 5, (runs_x, tasks)) / 4.0 if trial % 2 else rng.uniform(0, 1, (runs_x, tasks))
+        y = rng.integers(0, 5, (runs_y, tasks)) / 4.0 if trial % 2 else rng.uniform(0, 1, (runs_y, tasks))
+        if trial % 7 == 0:
+            y = x.copy()
+        assert ablation_report._iqm(x)[0] == metrics.aggregate_iqm(x), x
+        assert ablation_report._improvement(x, y) == metrics.probability_of_improvement(x, y), (x, y)
+    assert ablation_report._improvement(np.array([[1.0], [0.0]]), np.array([[0.0], [0.0]])) == 0.75  # 2 wins, 2 ties
+    with pytest.raises(ValueError, match="NaN"):
+        ablation_report.improvement(np.array([[np.nan], [1.0]]), np.array([[0.0], [1.0]]), 10, 0)
+
+
 def test_report_of_no_results_lists_every_pair_as_not_run(tmp_path):
     grid = ablation.load_grid()
     text = ablation_report.build(tmp_path, grid).read_text()
