@@ -298,9 +298,7 @@ def improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Estimate:
     """Probability that a run of ``x`` beats one of ``y``, ``[seeds, tasks]`` each, averaged over tasks."""
     if np.isnan(x).any() or np.isnan(y).any():
         raise ValueError("probability of improvement of scores with NaN: no order between a NaN and a score")
-    return estimate(
-        (np.asarray(x, np.float64), np.asarray(y, np.float64)), _improvement, reps, seed
-    )
+    return estimate((np.asarray(x, np.float64), np.asarray(y, np.float64)), _improvement, reps, seed)
 
 
 def side_of_half(p: Estimate) -> str:
