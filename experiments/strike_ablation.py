@@ -169,8 +169,8 @@ def recorded_strike(env: FetchEnv) -> float:
     arrays, meta = fidelity.load_reference()
     p = f"{fidelity.PREFIX[env.name]}/strike"
     qpos, qvel = fidelity.map_state(env, meta, arrays[f"{p}/start_qpos"], arrays[f"{p}/start_qvel"])
-    state = jax.jit(fidelity.state_at, static_argnums=0)(env, qpos, qvel, jnp.asarray(arrays[f"{p}/start_goal"]))
-    obs = jax.jit(fidelity.rollout, static_argnums=0)(env, state, jnp.asarray(arrays[f"{p}/actions"]))["obs"]
+    goal, actions = jnp.asarray(arrays[f"{p}/start_goal"]), jnp.asarray(arrays[f"{p}/actions"])
+    obs = jax.jit(fidelity.replay, static_argnums=0)(env, qpos, qvel, goal, actions)["obs"]
     return float(np.linalg.norm(np.asarray(obs)[-1, 3:6] - arrays[f"{p}/obs"][-1, 3:6]) * 1e3)
 
 
