@@ -170,4 +170,6 @@ done
 [ -z "$packer" ] || kill "$packer"
 save_caches
 pack
-ls -laR "$out"
+# the parts' own last lines (a cell's "ran:" / "still owed" summary) stay the last lines of the output
+(cd "$out" && find . -type f ! -name files.txt | sort > files.txt)
+echo "== $(wc -l < "$out/files.txt") files in $out, listed in $out/files.txt"
