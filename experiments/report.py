@@ -752,10 +752,20 @@ def generalization_seeds(ctx: Context, gens: Sequence[Run]) -> list[list[str]]:
     return rows
 
 
+def drop_comparison(ctx: Context, a: Run, b: Run) -> str:
+    """A sentence comparing the change per seed (held-out - training) of runs ``a`` and ``b``: both IQMs and
+    P(``a`` drops less than ``b``)."""
+    p = smaller_drop(ctx, a, b)
+    return (f"{a.name} vs {b.name}: change per seed (held-out - training) IQM "
+            f"{iqm(heldout_change(a), ctx.reps, ctx.seed)} vs {iqm(heldout_change(b), ctx.reps, ctx.seed)}; "
+            f"P({a.name} drops less than {b.name}) = {p}, {side_of_half(p)}")  # fmt: skip
+
+
 def generalization_section(ctx: Context) -> str:
     """Per task, the generalization runs (``env.goal_box``): final success on the training region and on the
-    held-out goals, the change per seed and P(a smaller drop than the E0 control's), their curves, how their
-    policies play in both regions on MJX and on the original, and (``seed_runs``) each seed run."""
+    held-out goals, the change per seed and P(a smaller drop than the E0 control's), the ``CONTRASTS`` between
+    their presets (E3's control with E1's and with E2's), their curves, how their policies play in both regions on
+    MJX and on the original, and (``seed_runs``) each seed run."""
     head = f"{ctx.heading}# Generalization to held-out goals"
     tasks = [t for t in ctx.grid.task_names if generalization_runs(ctx, t)]
     if not tasks:
@@ -791,13 +801,18 @@ def generalization_section(ctx: Context) -> str:
             text.append(f"- {compare(ctx, r, reference, HELDOUT, 'held-out success')}.")
             text.append(f"- {compare(ctx, r, reference)} (training region).")
             if min(r.summary["seeds"], reference.summary["seeds"]) >= 2:
-                p = smaller_drop(ctx, r, reference)
-                text.append(f"- {r.name} vs {reference.name}: change per seed (held-out - training) IQM "
-                            f"{iqm(heldout_change(r), ctx.reps, ctx.seed)} vs "
-                            f"{iqm(heldout_change(reference), ctx.reps, ctx.seed)}; P({r.name} drops less than "
-                            f"{reference.name}) = {p}, {side_of_half(p)}.")  # fmt: skip
+                text.append(f"- {drop_comparison(ctx, r, reference)}.")
         if reference is None:
             text.append(f"- No control of {REFERENCE} on {task} has results: nothing to compare the others with.")
+        by_preset: dict[str | None, Run] = {}
+        for r in gens:
+            by_preset.setdefault(ctx.preset(r.name), r)
+        for a, b, label in CONTRASTS:
+            if a in by_preset and b in by_preset:
+                x, y = by_preset[a], by_preset[b]
+                text.append(f"- {label}: {compare(ctx, x, y, HELDOUT, 'held-out success')}.")
+                if min(x.summary["seeds"], y.summary["seeds"]) >= 2:
+                    text.append(f"- {label}: {drop_comparison(ctx, x, y)}.")
         played, missing = generalization_played(ctx, gens)
         if played:
             text.append(

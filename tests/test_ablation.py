@@ -856,7 +856,8 @@ def test_the_cpu_grids_generalization_part_from_seed_runs(tmp_path):
     cpu_results = tmp_path / "cpu"
     # (training region, held-out) final success per seed run
     finals = {("gen-E0", 0): (0.9, 0.5), ("gen-E0", 1): (1.0, 0.4), ("gen-E0", 2): (0.8, 0.5),
-              ("gen-E1", 0): (1.0, 0.9), ("gen-E1", 1): (0.9, 0.9)}  # fmt: skip
+              ("gen-E1", 0): (1.0, 0.9), ("gen-E1", 1): (0.9, 0.9),
+              ("gen-E3", 0): (1.0, 0.7), ("gen-E3", 1): (0.9, 0.5)}  # fmt: skip
     played = {("gen-E0", 0): ((0.9, 0.8), (0.5, 0.3)), ("gen-E0", 1): ((1.0, 1.0), (0.3, 0.2))}
     for (name, seed), (inside, held) in finals.items():
         job = next(j for j in ablation.jobs(cpu_grid) if (j.name, j.seed) == (name, seed))
@@ -892,7 +893,14 @@ def test_the_cpu_grids_generalization_part_from_seed_runs(tmp_path):
     rows = {tuple(r[:2]): r for r in (line.split(" | ") for line in part.splitlines()) if len(r) == 9}
     assert rows["| gen-E0", "training region"][2:5] == ["2 of 3", "2", "100"]
     assert [rows["| gen-E0", "held-out goals"][i] for i in (5, 6)] == ["0.400 [0.300, 0.500]", "0.250 [0.200, 0.300]"]
-    assert "Not played on the original in both goal regions yet: gen-E1." in part
+    assert "Not played on the original in both goal regions yet: gen-E1, gen-E3." in part
+    # the 2 x 2's contrast within PHES: gen-E3 (changes -0.3, -0.4) against gen-E1 (-0.1, 0.0); no gen-E2 yet
+    assert ("- Attention, both with PHES: gen-E3 vs gen-E1: held-out success IQM 0.600 [0.500, 0.700] vs 0.900 "
+            "[0.900, 0.900]: the intervals do not overlap (gen-E3 below); P(gen-E3 > gen-E1) = 0.000") in part
+    assert ("- Attention, both with PHES: gen-E3 vs gen-E1: change per seed (held-out - training) IQM -0.350 "
+            "[-0.400, -0.300] vs -0.050 [") in part
+    assert "P(gen-E3 drops less than gen-E1) = 0.000 [0.000, 0.000], below 0.5." in part
+    assert "PHES, both with attention" not in part
     seeds = {tuple(r[:2]): r[2:] for r in (line.strip("| ").split(" | ") for line in part.split("Each seed run", 1)[1]
              .splitlines()) if r[0].startswith("gen-")}  # fmt: skip
     assert seeds["gen-E0", "0"] == ["0.90", "0.50", "-0.40", "0.90 / 0.80", "0.50 / 0.30"]
