@@ -136,23 +136,29 @@ docs: install $(RENDER_FIGURES)
 	$(BIN)/python -m experiments.docs
 
 # For a GPU host without internet access (docs/GPU.md): what a Python 3.12 image with jax, flax, optax,
-# chex, orbax, numpy, scipy and matplotlib lacks, packed into .gpu/: site.tgz (this project's physics
-# packages), ref.tgz (the original gymnasium-robotics envs, for bench_envs and evaluate) and warp/
-# (warp-lang 1.18.0, MJX-Warp's runtime: its wheel less the CPU JIT, warp.so xz-compressed, in
-# WARP_PARTS files; experiments/gpu/warp-parts.sh: minutes the first time, then cached).
+# chex, orbax, numpy, scipy and matplotlib lacks, packed into .gpu/: site/ (this project's physics
+# packages, a tgz in SITE_PARTS files), ref/ (the original gymnasium-robotics envs, for bench_envs and
+# evaluate, in REF_PARTS files) and warp/ (warp-lang 1.18.0, MJX-Warp's runtime: its wheel less the CPU
+# JIT, warp.so xz-compressed, in WARP_PARTS files; experiments/gpu/warp-parts.sh: minutes the first time,
+# then cached). Parts of similar size (experiments/gpu/parts.sh) travel a few at a time beside the tree.
 # experiments/gpu_benchmarks.sh unpacks and installs them; a rebuild keeps .gpu/cache/ (docs/GPU.md).
 # The MuJoCo viewer (experimental/), MJX's test data and the asset trees of non-Fetch robots are left out
 # to keep the bundle small (gymnasium_robotics imports pettingzoo for its multi-agent envs at import time,
 # so it is packed too).
+SITE_PARTS ?= 2
+REF_PARTS ?= 1
 WARP_PARTS ?= 9
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
-	rm -rf .gpu/site .gpu/ref .gpu/site.tgz .gpu/ref.tgz .gpu/warp && mkdir -p .gpu/site .gpu/ref
-	$(GPU_PIP) --target .gpu/site mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 jaxopt==0.8.5 trimesh==5.2.5 \
+	rm -rf .gpu/build .gpu/site .gpu/ref .gpu/warp && mkdir -p .gpu/build/site .gpu/build/ref
+	$(GPU_PIP) --target .gpu/build/site mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 jaxopt==0.8.5 trimesh==5.2.5 \
 		tensorboardX==2.6.5 glfw==2.11.1 pyopengl==4.0.0 ml_collections==1.1.0
-	$(GPU_PIP) --target .gpu/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6 pettingzoo==1.28.0
-	rm -rf .gpu/site/mujoco/experimental .gpu/site/mujoco/mjx/test_data .gpu/ref/mujoco/experimental
-	cd .gpu/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
-	tar czf .gpu/site.tgz -C .gpu/site . && tar czf .gpu/ref.tgz -C .gpu/ref . && rm -rf .gpu/site .gpu/ref
+	$(GPU_PIP) --target .gpu/build/ref mujoco==3.11.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 farama-notifications==0.0.6 pettingzoo==1.28.0
+	rm -rf .gpu/build/site/mujoco/experimental .gpu/build/site/mujoco/mjx/test_data .gpu/build/ref/mujoco/experimental
+	cd .gpu/build/ref/gymnasium_robotics/envs/assets && rm -rf kitchen_franka adroit_hand stls/hand
+	tar czf .gpu/build/site.tgz -C .gpu/build/site . && tar czf .gpu/build/ref.tgz -C .gpu/build/ref .
+	bash experiments/gpu/parts.sh cut .gpu/build/site.tgz .gpu/site $(SITE_PARTS)
+	bash experiments/gpu/parts.sh cut .gpu/build/ref.tgz .gpu/ref $(REF_PARTS)
+	rm -rf .gpu/build
 	bash experiments/gpu/warp-parts.sh .gpu/warp $(WARP_PARTS)

@@ -29,9 +29,11 @@
 #   curve     one E0 FetchPush run of CURVE_EPOCHS epochs, 5 seeds: its curves,
 #             metrics and summary                               (CURVE_S, 300)
 # Packages a host without internet access lacks come from .gpu/ (make gpu-bundle), unpacked on first use:
-# site.tgz (mujoco, mujoco-mjx, brax, ... for Python 3.12) into GPU_SITE (default /tmp/site), ref.tgz
-# (mujoco 3.11 + gymnasium-robotics 1.4.2, the original) into GPU_REF (default /tmp/ref, run as
-# GPU_REF/python), and warp-lang 1.18.0 from the parts under .gpu/warp/ (warp-install.sh). Without
+# site (mujoco, mujoco-mjx, brax, ... for Python 3.12) into GPU_SITE (default /tmp/site), ref (mujoco 3.11 +
+# gymnasium-robotics 1.4.2, the original) into GPU_REF (default /tmp/ref, run as GPU_REF/python), and
+# warp-lang 1.18.0 (warp-install.sh), each from its parts under .gpu/site/, .gpu/ref/ and .gpu/warp/: the
+# parts of a run add up in GPU_PARTS (default /tmp/gpu-parts) with those of earlier runs on the host, and
+# each package is installed once all its parts are there (experiments/gpu/parts.sh). Without
 # .gpu/, the packages must be importable already (pip install -e '.[warp]'). A part that needs
 # MJX-Warp stops with a message while warp-lang is not installed.
 # OUT_DIR/timing.tsv: the seconds of each unpack and install step and of each part.
@@ -64,8 +66,18 @@ stamp() { printf '%s\t%s\n' "$1" "$(since "$2")" >>"$out/timing.tsv"; }
 t=$EPOCHREALTIME
 site=${GPU_SITE:-/tmp/site}
 ref=${GPU_REF:-/tmp/ref}
-if [ -f .gpu/site.tgz ] && [ ! -d "$site/mujoco" ]; then
-  mkdir -p "$site" && tar xzf .gpu/site.tgz -C "$site" || exit 1
+parts=${GPU_PARTS:-/tmp/gpu-parts}
+# joined NAME: .gpu/NAME/'s parts (experiments/gpu/parts.sh) joined into $parts/NAME.tgz; status 0 once it is
+# there, 3 while parts are missing (the next run, with the others copied over, adds them); a broken bundle stops
+joined() {
+  [ -f "$parts/$1.tgz" ] && return 0
+  bash experiments/gpu/parts.sh join ".gpu/$1" "$parts/$1" "$parts/$1.tgz"
+  local rc=$?
+  [ "$rc" -ne 1 ] || exit 1
+  return "$rc"
+}
+if [ -d .gpu/site ] && [ ! -d "$site/mujoco" ] && joined site; then
+  mkdir -p "$site" && tar xzf "$parts/site.tgz" -C "$site" || exit 1
   stamp unpack-site "$t"
 fi
 export PYTHONPATH=$site:$PWD
@@ -78,8 +90,8 @@ elif python3 -c "import warp" 2>/dev/null; then
   warp_ready=1
 fi
 t=$EPOCHREALTIME
-if [ -f .gpu/ref.tgz ] && [ ! -x "$ref/python" ]; then
-  mkdir -p "$ref/py" && tar xzf .gpu/ref.tgz -C "$ref/py" || exit 1
+if [ -d .gpu/ref ] && [ ! -x "$ref/python" ] && joined ref; then
+  mkdir -p "$ref/py" && tar xzf "$parts/ref.tgz" -C "$ref/py" || exit 1
   printf '#!/bin/sh\nPYTHONPATH=%s/py:%s exec python3 "$@"\n' "$ref" "$site" >"$ref/python" && chmod +x "$ref/python"
   stamp unpack-ref "$t"
 fi
