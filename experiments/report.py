@@ -778,7 +778,10 @@ def generalization_section(ctx: Context) -> str:
              f"more (drops less) than a seed of the control of {REFERENCE}."]  # fmt: skip
     for task in tasks:
         gens = generalization_runs(ctx, task)
-        reference = next((r for r in gens if ctx.preset(r.name) == REFERENCE), None)
+        by_preset: dict[str | None, Run] = {}  # the first run of each preset, in the grid's order
+        for r in gens:
+            by_preset.setdefault(ctx.preset(r.name), r)
+        reference = by_preset.get(REFERENCE)
         rows = []
         for r in gens:
             if r is reference or reference is None:
@@ -804,9 +807,6 @@ def generalization_section(ctx: Context) -> str:
                 text.append(f"- {drop_comparison(ctx, r, reference)}.")
         if reference is None:
             text.append(f"- No control of {REFERENCE} on {task} has results: nothing to compare the others with.")
-        by_preset: dict[str | None, Run] = {}
-        for r in gens:
-            by_preset.setdefault(ctx.preset(r.name), r)
         for a, b, label in CONTRASTS:
             if a in by_preset and b in by_preset:
                 x, y = by_preset[a], by_preset[b]
