@@ -248,6 +248,29 @@ def env_profile(ctx: Context) -> str:
     return tabled(ctx, header, rows, none_yet("bench_envs_*.json", "python -m experiments.bench_envs --profile"))
 
 
+def step_profile(ctx: Context, scopes: int = 4) -> str:
+    """MJX-Warp's env step through XLA and on MuJoCo Warp alone, its counts and largest scopes (``profile_step``)."""
+    rows = []
+    for r in ctx.records("profile_step*.json"):
+        for p in r.data["profiles"]:
+            c, trace = p["trace"]["counts"], p["trace"]["scopes"]
+            leaves = [k for k in trace if not any(o.startswith(k + "/") for o in trace)]
+            largest = sorted(leaves, key=lambda k: -trace[k]["ms"])[:scopes]
+            busy = p.get("kernels", {}).get("busy_share_of_raw")
+            rows.append((r, [
+                r.device, p["task"], num(p["batch"]), num(p["env"]["steps_per_s"]), num(p["raw"]["steps_per_s"]),
+                num(p["raw_over_env"], 2), num(p["trace"]["ms_per_env_step"], 2), "-" if busy is None else pct(busy),
+                num(c["contacts_per_world"]["mean"], 1), num(c["rows_per_world"]["mean"], 1),
+                f"{num(c['solver_iterations']['mean'], 1)} / {num(c['solver_iterations']['max'])}",
+                pct(c["at_iteration_limit"]),
+                ", ".join(f"{k.rsplit('/', 1)[-1]} {pct(trace[k]['share'])}" for k in largest),
+            ]))  # fmt: skip
+    header = ["device", "task", "envs", "env step env steps/s", "MuJoCo Warp alone env steps/s", "alone / env",
+              "traced ms per env step", "kernels busy", "contacts per world", "rows per world",
+              "solver iterations mean / max", "at the limit", "largest scopes (share of the traced step)"]  # fmt: skip
+    return tabled(ctx, header, rows, none_yet("profile_step_*.json", "python -m experiments.profile_step"))
+
+
 def cpu_text(run: dict[str, Any]) -> str:
     """The CPU an original-env timing ran on (``bench_original``'s ``cpu`` entry), in a few words."""
     cpu = run.get("cpu", {})
@@ -1001,6 +1024,7 @@ BLOCKS: dict[str, Callable[[Context], str]] = {
     "env-speed": env_speed,
     "env-presets": env_presets,
     "env-profile": env_profile,
+    "step-profile": step_profile,
     "original-speed": original_speed,
     "train-sps": train_sps,
     "train-seeds": train_seeds,

@@ -134,6 +134,15 @@ TRAIN = {"device_kind": "NVIDIA H100", "sps": [], "to90": [], "seeds": [{
     "epoch_s_median": 12.0, "time_ratio_vs_1_seed": 1.5, "sps_all_seeds": 53333.3}], "profile": [{
     "exp": "E1", "env": "FetchPush", "physics": "mjx-warp", "num_envs": 256, "seeds": 5, "epoch_s_median": 10.0,
     "compile_s": 50.0, "epoch_share": {"env rollout": 0.5, "evaluation": 0.25, "rest": 0.25}}]}  # fmt: skip
+STEP_PROFILE = {"device": "NVIDIA H100", "profiles": [{
+    "task": "FetchPush", "batch": 65536, "env": {"steps_per_s": 280000.0}, "raw": {"steps_per_s": 350000.0},
+    "raw_over_env": 1.25, "kernels": {"busy_share_of_raw": 0.8},
+    "trace": {"ms_per_env_step": 190.0, "counts": {
+        "contacts_per_world": {"mean": 11.84}, "rows_per_world": {"mean": 62.2}, "solver_iterations": {
+            "mean": 3.44, "max": 10.0}, "at_iteration_limit": 0.05},
+        "scopes": {"step": {"ms": 190.0, "share": 1.0}, "step/forward": {"ms": 180.0, "share": 0.95},
+                   "step/forward/solve": {"ms": 100.0, "share": 0.53}, "step/forward/collision": {"ms": 60.0, "share":
+                   0.32}, "step/euler": {"ms": 10.0, "share": 0.05}}}}]}  # fmt: skip
 RENDER = {"device": "cpu", "host": {"cpu": "AMD EPYC", "cpus": 2}, "mujoco_gl": "egl", "size": [640, 480], "note": "",
           "styles": [{"style": "meshes", "gl_renderer": "llvmpipe", "frames": 100, "draw_ms_median": 40.0,
                       "draw_ms_quartiles": [38.04, 42.0], "encode_ms_per_frame": 12.34}]}  # fmt: skip
@@ -150,6 +159,9 @@ RENDER = {"device": "cpu", "host": {"cpu": "AMD EPYC", "cpus": 2}, "mujoco_gl": 
          ["NVIDIA H100", "mjx-warp", "FetchPush", "256", "5", "12.00", "1.50", "53,333"]),
         ("train-profile", "bench_train_h100.json", TRAIN,
          ["NVIDIA H100", "mjx-warp", "E1", "FetchPush", "256 x 5", "10.00", "50%", "25%", "25%", "50.0"]),
+        ("step-profile", "profile_step_h100.json", STEP_PROFILE,
+         ["NVIDIA H100", "FetchPush", "65,536", "280,000", "350,000", "1.25", "190.00", "80%", "11.8", "62.2",
+          "3.4 / 10", "5%", "solve 53%, collision 32%, euler 5%"]),
         ("render", "bench_render_cpu.json", RENDER,
          ["AMD EPYC, 2 CPUs", "egl: llvmpipe", "meshes", "640x480", "100", "40.0", "38.0-42.0", "25.0", "12.3", "-"]),
     ],
