@@ -18,7 +18,7 @@
 #   envsizes  bench_envs: FetchPush at 256 1024 16384           (ENVSIZES_S, 250)
 #   stepprofile experiments.profile_step: where MJX-Warp's env step spends its time, scope by scope and kernel by
 #             kernel, with its contacts and solver iterations, STEPPROFILE_TASKS at STEPPROFILE_BATCHES
-#             (default FetchPush at 16384 65536)                  (STEPPROFILE_S, 300)
+#             (default FetchPush at 5120, the grid's worlds per call, and 65536)  (STEPPROFILE_S, 300)
 #   fidelity  experiments.fidelity under FIDELITY_SET overrides (FIDELITY_S, 300)
 #   train     bench_train (TRAIN_PARTS, TRAIN_ENVS, TRAIN_ARGS)  (TRAIN_S, 540)
 #   profile   bench_train --parts profile at the grid's size (PROFILE_ENVS envs x PROFILE_SEEDS seeds, every
@@ -165,7 +165,7 @@ for part in "$@"; do
     envsizes) timeout "${ENVSIZES_S:-250}" python3 -m experiments.bench_envs --out "$out/sizes" --tasks FetchPush \
       --batches 256 1024 16384 --steps 10 --presets ;;
     stepprofile) needs_warp stepprofile && timeout "${STEPPROFILE_S:-300}" python3 -m experiments.profile_step \
-      --out "$out" --tasks ${STEPPROFILE_TASKS:-FetchPush} --batches ${STEPPROFILE_BATCHES:-16384 65536} ;;
+      --out "$out" --tasks ${STEPPROFILE_TASKS:-FetchPush} --batches ${STEPPROFILE_BATCHES:-5120 65536} ;;
     fidelity) timeout "${FIDELITY_S:-300}" python3 -m experiments.fidelity --out "$out/fidelity" --set ${FIDELITY_SET:-} ;;
     train) timeout "${TRAIN_S:-540}" python3 -m experiments.bench_train --out "$out" --parts "${TRAIN_PARTS:-sps,seeds,to90}" \
       --envs "${TRAIN_ENVS:-256,1024,4096}" ${TRAIN_ARGS:-} ;;
