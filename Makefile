@@ -147,7 +147,7 @@ docs: install $(RENDER_FIGURES)
 # so it is packed too).
 SITE_PARTS ?= 2
 REF_PARTS ?= 1
-WARP_PARTS ?= 10
+WARP_PARTS ?= 11
 GPU_PIP = $(PY) -m pip install -q --no-deps --no-compile --python-version 3.12 --only-binary=:all: \
 	--platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64
 gpu-bundle:
