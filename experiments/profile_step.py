@@ -97,9 +97,10 @@ def restore(dw, saved: dict[str, np.ndarray]) -> None:
 def raw_rate(mw, dw, n_substeps: int, calls: int, repeats: int) -> dict:
     """Env steps/s of ``n_substeps`` ``mujoco_warp.step`` calls per env step over ``dw``'s worlds.
 
-    On a CUDA GPU one env step is captured in a CUDA graph (as XLA's custom
-    calls do) and launched ``calls`` times per timed repeat; on the CPU the
-    substeps are called directly. Each repeat starts from the same states.
+    On a CUDA GPU one env step's substeps are captured in one CUDA graph (the
+    env's custom calls launch a graph per substep) and launched ``calls`` times
+    per timed repeat; on the CPU the substeps are called directly. Each repeat
+    starts from the same states.
     """
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
@@ -126,7 +127,10 @@ def raw_rate(mw, dw, n_substeps: int, calls: int, repeats: int) -> dict:
         wp.synchronize()
         t0 = time.perf_counter()
         for _ in range(calls):
-            wp.capture_launch(graph) if cuda else env_step()
+            if cuda:
+                wp.capture_launch(graph)
+            else:
+                env_step()
         wp.synchronize()
         times.append(time.perf_counter() - t0)
     restore(dw, saved)
