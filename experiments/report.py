@@ -119,6 +119,13 @@ class Run:
         """``[seeds]`` values of ``key`` at the last epoch."""
         return self.curve(key)[2][-1]
 
+    def first_steps(self) -> np.ndarray:
+        """``[seeds]`` env steps of each seed's first evaluation at 90% (``TARGET``); inf where none was."""
+        _, values = run_report.by_epoch(self.rows, SUCCESS)
+        _, steps = run_report.by_epoch(self.rows, runlog.STEP_KEY)
+        hit = run_report.reaches(values)
+        return np.where(hit.any(axis=0), steps[hit.argmax(axis=0), np.arange(hit.shape[1])], np.inf)
+
     def has(self, key: str) -> bool:
         """Whether the metric ``key`` was logged."""
         return key in self.rows[0]
@@ -389,6 +396,14 @@ class Context:
             self.memo[memo_key] = improvement(a.final(key)[:, None], b.final(key)[:, None], self.reps, self.seed)
         return self.memo[memo_key]
 
+    def sooner(self, a: Run, b: Run) -> Estimate:
+        """P(a seed of ``a`` first evaluates at 90% after fewer env steps than one of ``b``; a seed that never did
+        counts as the slowest, two such a tie), with its interval (computed once)."""
+        memo_key = ("sooner", a.task, a.name, b.task, b.name)
+        if memo_key not in self.memo:
+            self.memo[memo_key] = improvement(-a.first_steps()[:, None], -b.first_steps()[:, None], self.reps, self.seed)
+        return self.memo[memo_key]
+
     def get(self, task: str, name: str) -> Run | None:
         """The run of ``(task, name)``, or None."""
         return self.runs.get((task, name))
@@ -480,7 +495,9 @@ def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final
 
 def comparison_facts(ctx: Context, task: str) -> list[str]:
     """Sentences comparing E1/E2/E3 with E0 on ``task``, then the ``CONTRASTS`` (E3 with E1 and with E2), each
-    from the intervals alone and with the epochs of 90% mean success; pairs with a side not run are left out."""
+    from the intervals alone, with the epochs of 90% mean success and, with two seeds or more on each side, the
+    probability that a seed reaches its first 90% sooner (``Context.sooner``); pairs with a side not run are left
+    out."""
     pairs = [(name, REFERENCE, "") for name in ctx.grid.experiments if name != REFERENCE]
     pairs += [(a, b, f"{label}: ") for a, b, label in CONTRASTS]
     facts = []
@@ -489,7 +506,11 @@ def comparison_facts(ctx: Context, task: str) -> list[str]:
         if any(r is None for r in runs):
             continue
         reach = [_epoch(run_report.first_reaching(x.rows)[0]) for x in runs]
-        facts.append(f"{label}{compare(ctx, *runs)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}.")
+        fact = f"{label}{compare(ctx, *runs)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}"
+        if min(x.summary["seeds"] for x in runs) >= 2:
+            p = ctx.sooner(*runs)
+            fact += f"; each seed's first evaluation at 90%: P({a} in fewer env steps than {b}) = {p}, {side_of_half(p)}"
+        facts.append(fact + ".")
     return facts
 
 

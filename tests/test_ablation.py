@@ -587,6 +587,21 @@ def test_report_table_matches_hand_computation(fabricated):
     assert "P(E1 > E0) = 0.960 [" in text
     assert "E1 vs E0: final success IQM 0.533 [0.400, 0.867] vs 0.200 [" in text
     assert "epoch of 90% mean success: 3 vs not reached" in text
+    # every E1 seed first evaluates at 90% at epoch 3, no E0 seed ever: every pair won, in every resample
+    assert "epoch of 90% mean success: 3 vs not reached; each seed's first evaluation at 90%: P(E1 in fewer env " \
+           "steps than E0) = 1.000 [1.000, 1.000], above 0.5." in text  # fmt: skip
+    # neither E2 nor E0 gets there: every pair a tie
+    assert "P(E2 in fewer env steps than E0) = 0.500 [0.500, 0.500], contains 0.5." in text
+
+
+def test_a_seeds_first_90_percent_counts_a_rounded_evaluation_and_never_is_slowest():
+    rows = [
+        {"epoch": e, "seed": s, report.SUCCESS: v, runlog.STEP_KEY: 1000 * e}
+        for e, values in enumerate([[0.5, 0.2, 0.9], [0.8999999761581421, 0.4, 0.95], [0.7, 0.6, 1.0]], start=1)
+        for s, v in enumerate(values)
+    ]  # fmt: skip
+    run_ = ablation_report.Run("FetchPush", "E1", rows, {"seeds": 3}, {}, None)
+    np.testing.assert_array_equal(run_.first_steps(), [2000, np.inf, 1000])  # 45 of 50 in float32 is 90%
 
 
 def test_report_baselines_generalization_controls_and_missing(fabricated):
