@@ -119,12 +119,15 @@ class Run:
         """``[seeds]`` values of ``key`` at the last epoch."""
         return self.curve(key)[2][-1]
 
+    def seed_rows(self, seed: int) -> list[dict[str, Any]]:
+        """The ``metrics.jsonl`` rows of one seed."""
+        return [row for row in self.rows if row["seed"] == seed]
+
     def first_steps(self) -> np.ndarray:
         """``[seeds]`` env steps of each seed's first evaluation at 90% (``TARGET``); inf where none was."""
-        _, values = run_report.by_epoch(self.rows, SUCCESS)
-        _, steps = run_report.by_epoch(self.rows, runlog.STEP_KEY)
-        hit = run_report.reaches(values)
-        return np.where(hit.any(axis=0), steps[hit.argmax(axis=0), np.arange(hit.shape[1])], np.inf)
+        seeds = sorted({row["seed"] for row in self.rows})
+        steps = [run_report.first_reaching(self.seed_rows(s))[1] for s in seeds]
+        return np.array([np.inf if n is None else n for n in steps], np.float64)
 
     def has(self, key: str) -> bool:
         """Whether the metric ``key`` was logged."""
@@ -539,7 +542,7 @@ def seeds_section(ctx: Context, task: str) -> str:
         if t is not None and all(b in t for b in evaluate.BACKENDS):  # joined seed by seed (pool_seeds)
             played = dict(zip(sorted(r.seed_summaries), zip(*(t[b]["success"] for b in evaluate.BACKENDS))))
         for seed, summary in sorted(r.seed_summaries.items()):
-            mine = [row for row in r.rows if row["seed"] == seed]
+            mine = r.seed_rows(seed)
             epoch, steps = run_report.first_reaching(mine)
             _, values = run_report.by_epoch(mine, SUCCESS)
             rows.append([
@@ -763,7 +766,7 @@ def generalization_seeds(ctx: Context, gens: Sequence[Run]) -> list[list[str]]:
             continue
         played = played_regions(r)
         for seed in sorted(r.seed_summaries):
-            mine = [row for row in r.rows if row["seed"] == seed]
+            mine = r.seed_rows(seed)
             train_, held = (run_report.by_epoch(mine, key)[1][-1, 0] for key in (SUCCESS, HELDOUT))
             cells = [
                 " / ".join(f"{played[seed][1][region][b]:.2f}" for b in evaluate.BACKENDS) if seed in played
