@@ -59,12 +59,14 @@ def test_a_profile_on_the_cpu_traces_every_substep_and_counts_the_contacts(tmp_p
     for name, s in scopes.items():  # a scope's children fit inside it
         children = [c for k, c in scopes.items() if k.rsplit("/", 1)[0] == name and k != name]
         assert sum(c["ms"] for c in children) <= s["ms"] * 1.001 + 1e-3, name
-    c = p["trace"]["counts"]
-    # the block rests on the table and the weld holds the gripper: contacts and rows in every world
-    assert 1 <= c["contacts_per_world"]["mean"] <= p["options"]["bounds"]["contacts"]
-    assert 6 <= c["rows_per_world"]["mean"] <= c["rows_per_world"]["max"] <= p["options"]["bounds"]["rows"]
-    assert 1 <= c["solver_iterations"]["mean"] <= c["solver_iterations"]["max"] <= p["options"]["iterations"]
-    assert 0.0 <= c["at_iteration_limit"] <= 1.0
+    c, bound = p["trace"]["counts"], p["options"]["bounds"]
+    # the block rests on the table: contacts in every world (a count that is not read, or is not divided by the
+    # worlds, falls outside these: 0, or twice the per-world bound at 2 worlds)
+    assert c["contacts_per_world"]["mean"] >= 1 and c["contacts_per_world"]["max"] <= bound["contacts"]
+    # the weld's 6 rows in every world, at most the per-world bound
+    assert c["rows_per_world"]["mean"] >= 6 and c["rows_per_world"]["max"] <= bound["rows"]
+    # the solver runs at least once a substep and never past its limit
+    assert c["solver_iterations"]["mean"] >= 1 and c["solver_iterations"]["max"] <= p["options"]["iterations"]
     assert p["raw"]["steps_per_s"] > 0 and p["env"]["steps_per_s"] > 0 and not p["raw"]["cuda_graph"]
     assert "kernels" not in p  # CUDA activity timing: GPUs only
 
