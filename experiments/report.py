@@ -496,6 +496,15 @@ def compare(ctx: Context, a: Run, b: Run, key: str = SUCCESS, what: str = "final
     return f"{a.name} vs {b.name}: {what} IQM {mine} vs {theirs}: {relation}; P({a.name} > {b.name}) = {p}, {side_of_half(p)}"
 
 
+def sooner_fact(ctx: Context, a: Run, b: Run) -> str:
+    """The clause of ``Context.sooner`` for runs ``a`` and ``b`` (each seed's first evaluation at 90%), or "" while
+    a side has fewer than two seeds."""
+    if min(x.summary["seeds"] for x in (a, b)) < 2:
+        return ""
+    p = ctx.sooner(a, b)
+    return f"; each seed's first evaluation at 90%: P({a.name} in fewer env steps than {b.name}) = {p}, {side_of_half(p)}"
+
+
 def comparison_facts(ctx: Context, task: str) -> list[str]:
     """Sentences comparing E1/E2/E3 with E0 on ``task``, then the ``CONTRASTS`` (E3 with E1 and with E2), each
     from the intervals alone, with the epochs of 90% mean success and, with two seeds or more on each side, the
@@ -510,10 +519,7 @@ def comparison_facts(ctx: Context, task: str) -> list[str]:
             continue
         reach = [_epoch(run_report.first_reaching(x.rows)[0]) for x in runs]
         fact = f"{label}{compare(ctx, *runs)}; epoch of 90% mean success: {reach[0]} vs {reach[1]}"
-        if min(x.summary["seeds"] for x in runs) >= 2:
-            p = ctx.sooner(*runs)
-            fact += f"; each seed's first evaluation at 90%: P({a} in fewer env steps than {b}) = {p}, {side_of_half(p)}"
-        facts.append(fact + ".")
+        facts.append(fact + sooner_fact(ctx, *runs) + ".")
     return facts
 
 
@@ -624,7 +630,7 @@ def controls_section(ctx: Context) -> str:
             text = [f"{ctx.heading}## {task}: {name}", control.about, markdown_table(RUN_HEADER, rows)]
             for other, ref in refs.items():
                 if ref is not None:
-                    text.append(f"- {compare(ctx, r, ref)}.")
+                    text.append(f"- {compare(ctx, r, ref)}{sooner_fact(ctx, r, ref)}.")
                 else:
                     text.append(f"- {other} on {task}: not run, nothing to compare with.")
             parts.append("\n\n".join(text))

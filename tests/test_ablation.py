@@ -632,6 +632,10 @@ def test_report_baselines_generalization_controls_and_missing(fabricated):
     assert (
         "E1-alpha0 vs E1: final success IQM 0.533 [0.400, 0.867] vs 0.533 [0.400, 0.867]: the intervals overlap" in text
     )
+    # a control's sentence carries the speed of learning too: one E1-alpha0 seed (final 1.0) first reaches 90% at
+    # epoch 4, after every E1 seed (epoch 3), the others never
+    assert "contains 0.5; each seed's first evaluation at 90%: P(E1-alpha0 in fewer env steps than E1) = 0.000 " \
+           "[0.000, 0.000], below 0.5." in text  # fmt: skip
     missing = text.split("## Missing", 1)[1]
     for task, name in [
         ("FetchPush", "E3"),
