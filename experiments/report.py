@@ -615,7 +615,8 @@ def plot_improvement(ctx: Context) -> Path | None:
 
 
 def controls_section(ctx: Context) -> str:
-    """Each control beside the main run of its preset and of the main experiments it is set ``versus``, per task."""
+    """Each control beside the main run of its preset and of the main experiments it is set ``versus``, per task,
+    with a sentence on each pair: final success (``compare``) and the speed of learning (``sooner_fact``)."""
     head = f"{ctx.heading}# Controls"
     parts = [head]
     for name, control in ctx.controls.items():
